@@ -1,0 +1,1 @@
+"""Pixel SAC: networks, augmentation, update."""

@@ -1,0 +1,1 @@
+"""Scripted demonstrations: policies, collection and robomimic-style HDF5 files."""

@@ -1,0 +1,64 @@
+"""Task factory: ``make_env(task, image_size=..., seed=...)``.
+
+Simulator-backed tasks are imported lazily so that ``fake`` (and the test
+suite) works without MuJoCo or robosuite installed.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from latentnn.envs.base import PixelTaskEnv, check_image_size
+from latentnn.errors import LatentnnError
+
+# task -> (module, class name, max episode length from the paper's appendix)
+TASKS: dict[str, tuple[str, str, int]] = {
+    "lift": ("latentnn.envs.robosuite_tasks", "LiftEnv", 40),
+    "door": ("latentnn.envs.robosuite_tasks", "DoorEnv", 80),
+    "stack": ("latentnn.envs.robosuite_tasks", "StackEnv", 80),
+    "move_can": ("latentnn.envs.robosuite_tasks", "MoveCanEnv", 120),
+    "pointmaze": ("latentnn.envs.pointmaze", "PointMazeEnv", 100),
+    "fake": ("latentnn.envs.fake", "FakeImageEnv", 20),
+}
+
+
+def default_max_steps(task: str) -> int:
+    return _lookup(task)[2]
+
+
+def _lookup(task: str) -> tuple[str, str, int]:
+    if task not in TASKS:
+        raise LatentnnError(f"unknown task {task!r}: choose one of {', '.join(TASKS)}")
+    return TASKS[task]
+
+
+def make_env(
+    task: str,
+    image_size: int = 64,
+    seed: int | None = None,
+    max_steps: int | None = None,
+    r_done: float = 100.0,
+    r_live: float = -1.0,
+    **kwargs: Any,
+) -> PixelTaskEnv:
+    """Build task ``task`` with uint8 ``[6, image_size, image_size]`` observations.
+
+    ``max_steps`` defaults to the paper's episode length for the task; extra
+    ``kwargs`` go to the task class (e.g. rendering options).
+    """
+    module_name, cls_name, default_len = _lookup(task)
+    check_image_size(image_size)
+    module = importlib.import_module(module_name)
+    cls = getattr(module, cls_name)
+    return cls(
+        image_size=image_size,
+        max_steps=max_steps or default_len,
+        r_done=r_done,
+        r_live=r_live,
+        seed=seed,
+        **kwargs,
+    )
+
+
+__all__ = ["TASKS", "PixelTaskEnv", "default_max_steps", "make_env"]

@@ -1,0 +1,140 @@
+"""The observation/reward contract every latentnn task follows.
+
+Subclasses provide the simulator; this class owns the sparse reward, the
+termination/truncation semantics and the uint8 ``[6, H, W]`` observation.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from latentnn.errors import LatentnnError
+
+MIN_IMAGE_SIZE = 32
+MAX_IMAGE_SIZE = 256
+ACTION_DIM = 7
+
+
+def check_image_size(image_size: int) -> int:
+    """Return ``image_size`` if supported, else raise one clear error."""
+    if (
+        not isinstance(image_size, (int, np.integer))
+        or not MIN_IMAGE_SIZE <= image_size <= MAX_IMAGE_SIZE
+        or image_size % 8
+    ):
+        raise LatentnnError(
+            f"unsupported image size {image_size!r}: use a multiple of 8 between "
+            f"{MIN_IMAGE_SIZE} and {MAX_IMAGE_SIZE} (64 for the cpu preset, 128 for paper)"
+        )
+    return int(image_size)
+
+
+class PixelTaskEnv(gym.Env):
+    """Sparse-reward, two-camera pixel task (DESIGN.md "The method, precisely").
+
+    Observation: uint8 ``[6, H, W]``, camera 0 in channels 0-2, camera 1 in 3-5,
+    images upright. Action: float32 ``[7]`` in [-1, 1] (clipped).
+    Reward: ``r_done`` and ``terminated=True`` on the step that reaches the goal,
+    ``r_live`` on every other step; ``truncated=True`` after ``max_steps`` steps.
+    ``info`` always holds ``success`` (bool), ``state`` (float64 flat simulator
+    state) and ``gt`` (dict of ground-truth arrays, for scripted policies only).
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+    #: names of the two cameras, in channel order; subclasses override
+    camera_names: tuple[str, str] = ("camera0", "camera1")
+    #: task name used by ``make_env``; subclasses override
+    task: str = "base"
+
+    def __init__(
+        self,
+        image_size: int,
+        max_steps: int,
+        r_done: float = 100.0,
+        r_live: float = -1.0,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__()
+        self.image_size = check_image_size(image_size)
+        if max_steps < 1:
+            raise LatentnnError(f"max_steps must be >= 1, got {max_steps}")
+        self.max_steps = int(max_steps)
+        self.r_done = float(r_done)
+        self.r_live = float(r_live)
+        self.render_mode = "rgb_array"
+        self.observation_space = gym.spaces.Box(
+            0, 255, (6, self.image_size, self.image_size), dtype=np.uint8
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), dtype=np.float32)
+        self._rng = np.random.default_rng(seed)
+        self._t = 0
+        self._last_frames: list[np.ndarray] | None = None
+
+    # ---- subclass hooks -------------------------------------------------
+    def _reset_sim(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def _apply_action(self, action: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _render_cameras(self) -> list[np.ndarray]:
+        """Two upright uint8 ``[H, W, 3]`` images, in ``camera_names`` order."""
+        raise NotImplementedError
+
+    def _is_success(self) -> bool:
+        raise NotImplementedError
+
+    def _ground_truth(self) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def _sim_state(self) -> np.ndarray:
+        """Flat simulator state (stored as ``states`` in demo files)."""
+        return np.concatenate([np.ravel(v) for v in self._ground_truth().values()]).astype(
+            np.float64
+        )
+
+    # ---- gymnasium API --------------------------------------------------
+    @property
+    def elapsed_steps(self) -> int:
+        return self._t
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._t = 0
+        self._reset_sim(self._rng, options or {})
+        return self._observe(), self._info(self._is_success())
+
+    def step(self, action):
+        action = np.clip(np.asarray(action, dtype=np.float32).reshape(ACTION_DIM), -1.0, 1.0)
+        self._apply_action(action)
+        self._t += 1
+        success = bool(self._is_success())
+        reward = self.r_done if success else self.r_live
+        terminated = success
+        truncated = (not terminated) and self._t >= self.max_steps
+        return self._observe(), reward, terminated, truncated, self._info(success)
+
+    def render(self) -> np.ndarray:
+        """Both cameras side by side, uint8 ``[H, 2W, 3]`` (for videos)."""
+        frames = self._last_frames if self._last_frames is not None else self._render_cameras()
+        return np.concatenate(frames, axis=1)
+
+    # ---- helpers ----------------------------------------------------------
+    def _observe(self) -> np.ndarray:
+        frames = self._render_cameras()
+        size = (self.image_size, self.image_size, 3)
+        for name, f in zip(self.camera_names, frames):
+            if f.shape != size or f.dtype != np.uint8:
+                raise LatentnnError(
+                    f"camera {name} gave {f.dtype}{list(f.shape)}, expected uint8{list(size)}"
+                )
+        self._last_frames = frames
+        return np.ascontiguousarray(np.concatenate(frames, axis=2).transpose(2, 0, 1))
+
+    def _info(self, success: bool) -> dict[str, Any]:
+        return {"success": success, "state": self._sim_state(), "gt": self._ground_truth()}
