@@ -1,0 +1,193 @@
+"""Soft actor-critic on a shared conv encoder (RAD), with value clipping.
+
+``update(batch, step)`` returns a metrics dict and never logs; ``act(obs)`` is
+the only thing the acting side needs, so acting and learning can run apart.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+from collections.abc import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from latentnn.agent.augment import center_crop, random_crop
+from latentnn.agent.networks import Actor, Critic, Encoder
+from latentnn.config import AgentConfig
+from latentnn.replay import Batch
+
+# (batch) -> (reward [B], metrics); the exploration reward plugs in here
+RewardHook = Callable[[Batch], tuple[torch.Tensor, dict[str, float]]]
+
+
+def identity_reward(batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+    return batch.reward, {}
+
+
+class SACAgent:
+    def __init__(
+        self,
+        cfg: AgentConfig,
+        obs_shape: tuple[int, int, int],
+        action_dim: int,
+        crop_size: int,
+        value_bounds: tuple[float, float] | None,
+        device: torch.device,
+        autocast_dtype: torch.dtype | None = None,
+        channels_last: bool = False,
+        reward_hook: RewardHook = identity_reward,
+    ) -> None:
+        """``value_bounds``: TD-target clip range, or None for no clipping."""
+        self.cfg = cfg
+        self.crop_size = crop_size
+        self.value_bounds = value_bounds
+        self.device = device
+        self.autocast_dtype = autocast_dtype
+        self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        self.reward_hook = reward_hook
+        crop_shape = (obs_shape[0], crop_size, crop_size)
+        self.encoder = Encoder(
+            crop_shape, cfg.encoder_channels, cfg.encoder_layers, cfg.feature_dim
+        )
+        self.encoder = self.encoder.to(device, memory_format=self.memory_format)
+        self.actor = Actor(
+            cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max
+        ).to(device)
+        self.critic = Critic(cfg.feature_dim, action_dim, cfg.hidden_dim).to(device)
+        # The target reuses the online encoder (DrQ-v2): it saves one encoder
+        # pass per update, and only the Q heads need the slow-moving target.
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = torch.tensor(
+            np.log(cfg.init_temperature), device=device, requires_grad=True
+        )
+        self.target_entropy = -float(action_dim)
+        # fused Adam: 1.4 ms vs 9.8 ms (foreach) per step for 3M params on 2 cores
+        fused = device.type in ("cpu", "cuda")
+        self.critic_opt = torch.optim.Adam(
+            [*self.encoder.parameters(), *self.critic.parameters()], lr=cfg.critic_lr, fused=fused
+        )
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=fused)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.temperature_lr)
+        self.num_updates = 0
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.exp()
+
+    def _autocast(self):
+        if self.autocast_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=self.autocast_dtype)
+
+    def _prep(self, obs_u8: torch.Tensor) -> torch.Tensor:
+        return obs_u8.contiguous(memory_format=self.memory_format)
+
+    # ---- acting -------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """obs: uint8 [6, H, W] -> action float32 [A] in [-1, 1] (centre crop)."""
+        x = torch.as_tensor(obs, device=self.device)[None]
+        x = self._prep(center_crop(x, self.crop_size))
+        with self._autocast():
+            action, _ = self.actor(self.encoder(x), deterministic=deterministic)
+        return action[0].float().cpu().numpy()
+
+    # ---- learning -----------------------------------------------------------
+    def td_target(
+        self, reward: torch.Tensor, terminated: torch.Tensor, next_feat: torch.Tensor
+    ) -> torch.Tensor:
+        """r + gamma (1 - d) (min Q'(o', a') - alpha log pi(a'|o')), clipped (VC)."""
+        with torch.no_grad(), self._autocast():
+            next_action, next_logp = self.actor(next_feat)
+            tq1, tq2 = self.critic_target(next_feat, next_action)
+        soft_v = torch.min(tq1, tq2) - self.alpha.detach() * next_logp
+        target = reward + self.cfg.gamma * (1.0 - terminated) * soft_v
+        if self.value_bounds is not None:
+            target = target.clamp(*self.value_bounds)
+        return target
+
+    def update(self, batch: Batch, step: int) -> dict[str, float]:
+        """One SAC update on ``batch`` (random crop of o and o')."""
+        metrics: dict[str, float] = {}
+        obs = self._prep(random_crop(batch.obs, self.crop_size))
+        next_obs = self._prep(random_crop(batch.next_obs, self.crop_size))
+        reward, hook_metrics = self.reward_hook(batch)
+        metrics.update(hook_metrics)
+
+        with torch.no_grad(), self._autocast():
+            next_feat = self.encoder(next_obs)
+        target = self.td_target(reward, batch.terminated, next_feat)
+
+        with self._autocast():
+            feat = self.encoder(obs)
+            q1, q2 = self.critic(feat, batch.action)
+        critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        metrics.update(
+            critic_loss=critic_loss.item(),
+            q_mean=q1.mean().item(),
+            target_mean=target.mean().item(),
+            reward_mean=reward.mean().item(),
+        )
+
+        if self.num_updates % self.cfg.actor_update_every == 0:
+            # detach so the actor loss does not train the encoder (RAD / SAC-AE)
+            metrics.update(self._update_actor(feat.detach()))
+        if self.num_updates % self.cfg.target_update_every == 0:
+            self._soft_update(self.cfg.critic_tau)
+        self.num_updates += 1
+        return metrics
+
+    def _update_actor(self, feat: torch.Tensor) -> dict[str, float]:
+        with self._autocast():
+            action, logp = self.actor(feat)
+            q1, q2 = self.critic(feat, action)
+        actor_loss = (self.alpha.detach() * logp - torch.min(q1, q2)).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        # the critic received gradients from the actor loss; they are dropped
+        # by zero_grad before its next step
+        alpha_loss = (self.alpha * (-logp.detach() - self.target_entropy)).mean()
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+        return {
+            "actor_loss": actor_loss.item(),
+            "alpha_loss": alpha_loss.item(),
+            "alpha": self.alpha.item(),
+            "entropy": -logp.mean().item(),
+        }
+
+    @torch.no_grad()
+    def _soft_update(self, tau: float) -> None:
+        for p, tp in zip(self.critic.parameters(), self.critic_target.parameters()):
+            tp.lerp_(p, tau)
+
+    # ---- checkpointing --------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "encoder": self.encoder.state_dict(),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "log_alpha": self.log_alpha.detach().cpu(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "alpha_opt": self.alpha_opt.state_dict(),
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ("encoder", "actor", "critic", "critic_target"):
+            getattr(self, name).load_state_dict(state[name])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        for name in ("critic_opt", "actor_opt", "alpha_opt"):
+            getattr(self, name).load_state_dict(state[name])
+        self.num_updates = int(state["num_updates"])

@@ -1,0 +1,171 @@
+"""The ``latentnn`` command and its subcommands.
+
+Every config field is a flag (``--env.image-size 64``); the common ones also
+have short names (``--task``, ``--method``, ``--steps``, ``--seed``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from latentnn.config import METHODS, PRESETS, field_docs, make_config
+from latentnn.errors import LatentnnError
+
+# short flag -> config key
+ALIASES = {
+    "task": "env.task",
+    "method": "train.method",
+    "steps": "train.steps",
+    "seed": "train.seed",
+    "image_size": "env.image_size",
+}
+
+
+def _add_config_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("config (every field; defaults come from --preset)")
+    for key, (typ, doc) in field_docs().items():
+        flag = "--" + key.replace("_", "-")
+        g.add_argument(
+            flag, dest=f"cfg:{key}", default=None, metavar=typ.__name__.upper(), help=doc
+        )
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, str]:
+    out = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg:") and v is not None}
+    for short, key in ALIASES.items():
+        if getattr(args, short, None) is not None:
+            out[key] = getattr(args, short)
+    return out
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from latentnn.demos.collect import collect_demos
+    from latentnn.demos.io import save_demos
+    from latentnn.envs import make_env
+
+    episodes, stats = collect_demos(
+        args.task, args.num_demos, image_size=args.image_size, seed=args.seed
+    )
+    env = make_env(args.task, image_size=args.image_size)
+    save_demos(
+        Path(args.out),
+        episodes,
+        task=args.task,
+        image_size=args.image_size,
+        camera_names=tuple(env.camera_names),
+    )
+    lengths = [ep.length for ep in episodes]
+    print(
+        f"scripted {args.task}: {stats['successes']}/{stats['attempts']} episodes succeeded "
+        f"(success rate {stats['success_rate']:.2f}); kept {len(episodes)} demos, "
+        f"lengths {lengths}, total {sum(lengths)} steps -> {args.out}"
+    )
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from latentnn.run import build_trainer
+
+    cfg = make_config(args.preset, _overrides(args))
+    trainer = build_trainer(
+        cfg, args.demos, Path(args.run_dir), resume=args.resume, progress=not args.no_progress
+    )
+    summary = trainer.run()
+    state = "interrupted, checkpoint saved" if summary["interrupted"] else "done"
+    print(
+        f"{state}: {summary['step']} env steps, {summary['episode']} episodes, "
+        f"last eval success rate {summary['last_success_rate']:.2f}, "
+        f"{summary['elapsed'] / 60:.1f} min -> {args.run_dir}"
+    )
+    return 130 if summary["interrupted"] else 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from latentnn.checkpoint import find_checkpoint, load_state
+    from latentnn.run import load_run_config, make_task_env
+    from latentnn.train import EVAL_SEED_BASE, evaluate
+
+    run_dir = Path(args.run_dir)
+    cfg = load_run_config(run_dir)
+    ckpt = find_checkpoint(run_dir)
+    if ckpt is None:
+        raise LatentnnError(f"{run_dir} has no checkpoint to evaluate")
+    from latentnn.agent.sac import SACAgent
+    from latentnn.config import value_bounds
+    from latentnn.runtime import make_runtime
+
+    state = load_state(ckpt)
+    runtime = make_runtime(cfg.train)
+    env = make_task_env(cfg, cfg.train.seed)
+    agent = SACAgent(
+        cfg.agent,
+        env.observation_space.shape,
+        env.action_space.shape[0],
+        cfg.env.crop_size,
+        value_bounds(cfg),
+        runtime.device,
+        autocast_dtype=runtime.autocast_dtype,
+        channels_last=runtime.channels_last,
+    )
+    agent.load_state_dict(state["agent"])
+    video = Path(args.video) if args.video else None
+    m = evaluate(env, agent, args.episodes, EVAL_SEED_BASE + 7_777_777, video)
+    print(
+        f"{cfg.env.task} {cfg.train.method} at step {state['counters']['step']}: success rate "
+        f"{m['eval/success_rate']:.2f} over {args.episodes} episodes, return "
+        f"{m['eval/return']:.1f}" + (f"; video -> {video}" if video else "")
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="latentnn",
+        description="Sparse-reward manipulation from pixels with a few demonstrations.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("collect", help="record scripted demonstrations to an HDF5 file")
+    p.add_argument("--task", required=True)
+    p.add_argument("--num-demos", type=int, required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("train", help="train an agent (resumable)")
+    p.add_argument("--preset", default="cpu", choices=list(PRESETS))
+    p.add_argument("--task")
+    p.add_argument("--method", choices=list(METHODS))
+    p.add_argument("--demos", help="demo HDF5 file from `latentnn collect`")
+    p.add_argument("--seed")
+    p.add_argument("--steps", help="env-step budget")
+    p.add_argument("--run-dir", required=True)
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_config_flags(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a run's latest checkpoint")
+    p.add_argument("--run-dir", required=True)
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--video", help="write an mp4 of the first episode here")
+    p.set_defaults(func=cmd_eval)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except LatentnnError as e:
+        print(f"latentnn: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,369 @@
+"""Typed configs, named presets and validation.
+
+One ``Config`` holds a dataclass per component. A preset is a set of dotted
+overrides on the defaults (``paper`` = the paper's appendix sizes); every field
+is reachable from the command line as ``--section.field``. The resolved config
+is validated before a run starts and saved to the run folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from latentnn.errors import LatentnnError
+
+METHODS = ("rad", "rad+is", "rad+is+vc", "full")
+# p_d per task (paper appendix, Table "p_d"); tasks not listed use 0.15
+DEMO_FRACTION = {"lift": 0.15, "door": 0.15, "stack": 0.15, "move_can": 0.2, "pointmaze": 0.15}
+
+
+@dataclass
+class EnvConfig:
+    task: str = "lift"
+    """Task name: lift, door, stack, move_can, pointmaze or fake."""
+    image_size: int = 128
+    """Rendered image side in pixels (observation is uint8 [6, S, S])."""
+    crop_size: int = 112
+    """Side of the random crop (training) / centre crop (acting)."""
+    max_steps: int = 0
+    """Episode length before truncation; 0 = the task's default (paper appendix)."""
+    r_done: float = 100.0
+    """Reward on the step that reaches the goal (the episode then terminates)."""
+    r_live: float = -1.0
+    """Reward on every other step."""
+    fast_render: bool = True
+    """Turn shadows and reflections off (robosuite); ~40% faster rendering on CPU."""
+
+
+@dataclass
+class AgentConfig:
+    encoder_channels: int = 32
+    """Conv channels of the RL encoder (4 layers, 3x3, stride 2, LayerNorm + ReLU)."""
+    encoder_layers: int = 4
+    """Number of stride-2 conv layers in the RL encoder."""
+    feature_dim: int = 32
+    """RL encoder output (Linear + LayerNorm)."""
+    hidden_dim: int = 1024
+    """Width of the two hidden layers of actor and critics."""
+    actor_lr: float = 1e-3
+    """Actor learning rate."""
+    critic_lr: float = 1e-3
+    """Critic (and encoder) learning rate."""
+    temperature_lr: float = 1e-4
+    """Learning rate of the SAC temperature."""
+    init_temperature: float = 0.1
+    """Initial SAC temperature alpha."""
+    gamma: float = 0.99
+    """Discount factor."""
+    critic_tau: float = 0.01
+    """Polyak rate of the target critic heads (the target reuses the online encoder)."""
+    actor_update_every: int = 2
+    """Update the actor and temperature every this many critic updates."""
+    target_update_every: int = 2
+    """Update the target networks every this many critic updates."""
+    log_std_min: float = -10.0
+    """Lower bound of the actor's log-std."""
+    log_std_max: float = 2.0
+    """Upper bound of the actor's log-std."""
+    value_clip: bool = False
+    """Clip TD targets to [r_live / (1 - gamma), r_done]; set by --method (vc)."""
+
+
+@dataclass
+class ReplayConfig:
+    capacity: int = 100_000
+    """Transitions kept (demonstrations are extra and never evicted)."""
+    batch_size: int = 128
+    """SAC batch size b."""
+    demo_fraction: float = -1.0
+    """p_d: at least ceil(p_d * b) demo transitions per batch; -1 = task default; set
+    to 0 by --method rad."""
+
+
+@dataclass
+class LatentConfig:
+    latent_dim: int = 16
+    """Dimension of the latent state z."""
+    encoder_channels: int = 32
+    """Conv channels of the model encoder (3 conv layers with LayerNorm)."""
+    encoder_hidden: int = 32
+    """Width of the model encoder's MLP."""
+    decoder_hidden: int = 128
+    """Width of the decoder's MLP."""
+    decoder_channels: int = 128
+    """Channels of the decoder's upsampling convs."""
+    dynamics_hidden: int = 512
+    """Width of the locally-linear dynamics MLP."""
+    lr: float = 4e-3
+    """Latent model learning rate."""
+    batch_size: int = 128
+    """Latent model batch size."""
+    dynamics_weight: float = 1.0
+    """lambda: weight of KL(predicted z' || encoded z')."""
+    next_recon_weight: float = 1.0
+    """Weight of recon(o' | z'_hat); 0 together with dynamics_weight 0 gives a plain VAE."""
+    decoder_std: float = 1.0
+    """Fixed std of the Gaussian decoder p(o|z) on pixels scaled to [0, 1] (1 = unit
+    variance); the NLL is sum((x_hat - x)^2) / (2 std^2) per image."""
+    model_every: int = 5000
+    """Retrain the model every this many env steps (paper: 5000 sim, 300 real robot)."""
+    max_updates: int = 3000
+    """Cap on gradient updates per training phase."""
+    min_updates: int = 200
+    """Updates before the plateau rule may stop a phase."""
+    eval_every: int = 100
+    """Held-out loss is measured every this many updates."""
+    patience: int = 3
+    """Stop after this many held-out evaluations without relative improvement."""
+    min_improvement: float = 0.01
+    """Relative held-out loss improvement that counts as progress."""
+    val_fraction: float = 0.1
+    """Fraction of transitions held out for the stopping rule."""
+    min_val: int = 256
+    """Held out at least this many transitions (but never more than a quarter of them)."""
+
+
+@dataclass
+class ExploreConfig:
+    alpha: float = 0.98
+    """Discount of the exploration reward per step-to-go of the matched demo state."""
+    bonus: float = 1.0
+    """r_e: exploration reward at a terminal demo state (|r_e| <= |r_live|)."""
+    squared: bool = False
+    """Compare squared distances against the mean squared step (authors' release)."""
+    cache_latents: bool = True
+    """Cache o' latents per replay slot, re-encoding only after a model update or an
+    overwrite (benchmarks/results/explore_cost.md); False = encode every o' at sample time."""
+
+
+@dataclass
+class TrainConfig:
+    method: str = "full"
+    """rad, rad+is, rad+is+vc or full (= rad+is+vc + exploration reward)."""
+    steps: int = 100_000
+    """Env-step budget."""
+    seed: int = 0
+    """Seed of torch, numpy and the env."""
+    num_seed_steps: int = 0
+    """Initial env steps with uniform random actions (demos already fill the buffer)."""
+    updates_per_step: int = 1
+    """SAC updates per env step."""
+    update_after: int = 0
+    """Env steps before the first SAC update."""
+    eval_every: int = 10
+    """Evaluate every this many training episodes."""
+    num_eval_episodes: int = 10
+    """Episodes per evaluation (deterministic actions)."""
+    checkpoint_every: int = 2000
+    """Write a checkpoint every this many env steps."""
+    log_every: int = 250
+    """Write train/ metrics every this many env steps."""
+    device: str = "auto"
+    """auto (cuda if available), cpu or cuda."""
+    fast_cpu: bool = True
+    """On CPU: channels_last + bf16 autocast where the CPU supports bf16."""
+    num_threads: int = 0
+    """torch threads; 0 = number of cores."""
+    video_every_evals: int = 0
+    """Save an eval video every this many evaluations (0 = never)."""
+
+
+@dataclass
+class Config:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    latent: LatentConfig = field(default_factory=LatentConfig)
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    preset: str = "paper"
+    """Name of the preset the overrides came from (informational)."""
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    # Same algorithm scaled for 2 CPU cores; sizes chosen by measurement
+    # (benchmarks/results/update_speed.md).
+    "cpu": {
+        "env.image_size": 64,
+        "env.crop_size": 56,
+        "agent.hidden_dim": 256,
+        "latent.decoder_channels": 32,
+        "latent.decoder_hidden": 64,
+        "latent.dynamics_hidden": 128,
+        "latent.model_every": 2500,
+        "latent.max_updates": 1500,
+        "replay.capacity": 100_000,
+    },
+    "debug": {
+        "env.image_size": 32,
+        "env.crop_size": 28,
+        "agent.encoder_channels": 8,
+        "agent.encoder_layers": 2,
+        "agent.feature_dim": 16,
+        "agent.hidden_dim": 32,
+        "replay.batch_size": 16,
+        "replay.capacity": 5000,
+        "latent.latent_dim": 4,
+        "latent.encoder_channels": 8,
+        "latent.encoder_hidden": 16,
+        "latent.decoder_hidden": 16,
+        "latent.decoder_channels": 8,
+        "latent.dynamics_hidden": 16,
+        "latent.batch_size": 16,
+        "latent.model_every": 200,
+        "latent.max_updates": 60,
+        "latent.min_updates": 20,
+        "latent.eval_every": 10,
+        "train.eval_every": 5,
+        "train.num_eval_episodes": 2,
+        "train.checkpoint_every": 100,
+        "train.log_every": 50,
+    },
+}
+
+
+def sections(cfg: Config) -> dict[str, Any]:
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "preset"}
+
+
+def set_dotted(cfg: Config, key: str, value: Any) -> None:
+    """Set ``section.field`` on ``cfg``, converting ``value`` to the field's type."""
+    section_name, _, field_name = key.partition(".")
+    section = sections(cfg).get(section_name)
+    if section is None or field_name not in {f.name for f in dataclasses.fields(section)}:
+        raise LatentnnError(f"unknown config key {key!r}")
+    current = getattr(section, field_name)
+    setattr(section, field_name, _convert(key, value, type(current)))
+
+
+def _convert(key: str, value: Any, typ: type) -> Any:
+    if isinstance(value, typ) and not (typ is int and isinstance(value, bool)):
+        return value
+    try:
+        if typ is bool:
+            if isinstance(value, str):
+                if value.lower() in ("1", "true", "yes", "on"):
+                    return True
+                if value.lower() in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError(value)
+            return bool(value)
+        if typ is int and isinstance(value, str):
+            return int(value.replace("_", ""))
+        return typ(value)
+    except (TypeError, ValueError):
+        raise LatentnnError(f"config key {key}: cannot read {value!r} as {typ.__name__}") from None
+
+
+def make_config(preset: str = "paper", overrides: dict[str, Any] | None = None) -> Config:
+    """Defaults, then the preset's overrides, then ``overrides``; resolved and validated."""
+    if preset not in PRESETS:
+        raise LatentnnError(f"unknown preset {preset!r}: choose one of {', '.join(PRESETS)}")
+    cfg = Config(preset=preset)
+    for key, value in {**PRESETS[preset], **(overrides or {})}.items():
+        set_dotted(cfg, key, value)
+    return resolve(cfg)
+
+
+def resolve(cfg: Config) -> Config:
+    """Fill task-dependent defaults, apply the method's switches, validate."""
+    from latentnn.envs import TASKS, default_max_steps
+
+    e, t, r = cfg.env, cfg.train, cfg.replay
+    if e.task not in TASKS:
+        raise LatentnnError(f"unknown task {e.task!r}: choose one of {', '.join(TASKS)}")
+    if t.method not in METHODS:
+        raise LatentnnError(f"unknown method {t.method!r}: choose one of {', '.join(METHODS)}")
+    if e.max_steps <= 0:
+        e.max_steps = default_max_steps(e.task)
+    if r.demo_fraction < 0:
+        r.demo_fraction = DEMO_FRACTION.get(e.task, 0.15)
+    # The ablation ladder: rad -> +IS (p_d) -> +VC (value clipping) -> +exploration.
+    if t.method == "rad":
+        r.demo_fraction = 0.0
+    cfg.agent.value_clip = t.method in ("rad+is+vc", "full")
+    validate(cfg)
+    return cfg
+
+
+def use_exploration(cfg: Config) -> bool:
+    return cfg.train.method == "full"
+
+
+def value_bounds(cfg: Config) -> tuple[float, float]:
+    """TD-target clip range [r_live / (1 - gamma), r_done] (DESIGN.md: not the paper's
+    printed (1 - gamma) r_live, which is a typo)."""
+    return cfg.env.r_live / (1.0 - cfg.agent.gamma), cfg.env.r_done
+
+
+def validate(cfg: Config) -> None:
+    from latentnn.envs.base import check_image_size
+
+    e = cfg.env
+    check_image_size(e.image_size)
+    if not 8 <= e.crop_size <= e.image_size:
+        raise LatentnnError(f"crop_size {e.crop_size} must be in [8, image_size={e.image_size}]")
+    if not (e.r_done > 0 > e.r_live):
+        raise LatentnnError("need r_done > 0 > r_live (sparse reward, paper Eq. 1)")
+    if abs(cfg.explore.bonus) > abs(e.r_live):
+        raise LatentnnError(
+            f"|explore.bonus| = {abs(cfg.explore.bonus)} must not exceed |r_live| = "
+            f"{abs(e.r_live)}, or the value clip no longer bounds the return"
+        )
+    if not 0.0 <= cfg.replay.demo_fraction <= 1.0:
+        raise LatentnnError(
+            f"replay.demo_fraction must be in [0, 1], got {cfg.replay.demo_fraction}"
+        )
+    if not 0.0 < cfg.agent.gamma < 1.0:
+        raise LatentnnError(f"agent.gamma must be in (0, 1), got {cfg.agent.gamma}")
+    for name, value in (
+        ("train.steps", cfg.train.steps),
+        ("replay.batch_size", cfg.replay.batch_size),
+        ("replay.capacity", cfg.replay.capacity),
+        ("train.eval_every", cfg.train.eval_every),
+        ("train.checkpoint_every", cfg.train.checkpoint_every),
+        ("latent.model_every", cfg.latent.model_every),
+    ):
+        if value < 1:
+            raise LatentnnError(f"{name} must be >= 1, got {value}")
+    if cfg.train.device not in ("auto", "cpu", "cuda"):
+        raise LatentnnError(f"train.device must be auto, cpu or cuda, got {cfg.train.device!r}")
+
+
+def min_demo_per_batch(cfg: Config) -> int:
+    return math.ceil(cfg.replay.demo_fraction * cfg.replay.batch_size - 1e-9)
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Rebuild a saved config (``config.yaml``) without re-applying presets."""
+    cfg = Config(preset=data.get("preset", "paper"))
+    for name, section in sections(cfg).items():
+        for key, value in (data.get(name) or {}).items():
+            set_dotted(cfg, f"{name}.{key}", value)
+    return cfg
+
+
+def field_docs() -> dict[str, tuple[type, str]]:
+    """``section.field`` -> (type, docstring) for the CLI's --help."""
+    import ast
+    import inspect
+
+    docs: dict[str, tuple[type, str]] = {}
+    for name, section in sections(Config()).items():
+        tree = ast.parse(inspect.getsource(type(section)))
+        body = tree.body[0].body  # type: ignore[attr-defined]
+        for node, nxt in zip(body, body[1:] + [None]):
+            if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+                doc = ""
+                if isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+                    doc = " ".join(str(nxt.value.value).split())
+                docs[f"{name}.{node.target.id}"] = (type(getattr(section, node.target.id)), doc)
+    return docs

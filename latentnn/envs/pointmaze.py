@@ -1,0 +1,289 @@
+"""PointMaze U-maze as a two-camera pixel task (DESIGN.md "PointMaze check").
+
+Physics is gymnasium-robotics' ``PointMaze_UMaze-v3`` point mass (its
+``PointMazeEnv`` builds the MuJoCo model; we step its inner ``PointEnv``).
+Rendering is our own MuJoCo offscreen ``Renderer`` with two orthographic
+top-down free cameras:
+
+* camera 0 ``top``: the whole 5 x 5 maze (walls brown, ball green, goal red);
+* camera 1 ``follow``: a closer view centred on the ball (like a wrist camera).
+
+Image orientation (both cameras): world +x points right (increasing column),
+world +y points up (decreasing row). ``world_to_pixel`` gives the exact
+mapping for camera 0.
+
+Coordinates. gymnasium-robotics centres the maze at the origin with unit cells:
+cell (row i, col j) has centre ``x = j - 2, y = 2 - i`` (``Maze.cell_rowcol_to_xy``).
+D4RL ``maze2d`` positions are the ball's qpos in a model whose ball body sits at
+(1.2, 1.2) and whose wall for cell (i, j) sits at (i + 1, j + 1); so a D4RL
+position ``(p, q)`` lies at row ``p + 0.2``, column ``q + 0.2`` (cell centres at
+integers). Hence ``x = q - 1.8, y = 1.8 - p`` (a rotation, so distances are
+preserved). The paper's a = (0.8, 0.8) and c = (2.8, 0.8) are the centres of
+the two end cells of the U, (1, 1) and (3, 1); b = (0.8, 1.3) is half a cell
+from a towards the bend.
+
+Task: start at the bottom-left end of the U (cell (3, 1), i.e. D4RL c), goal at
+the top-left end (cell (1, 1), D4RL a, where D4RL's U-maze has its ``G``). The
+two are 2 cells apart in a straight line but 6 cells apart along the corridor,
+so a policy must go round the bend.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import io
+import os
+import weakref
+from typing import Any
+
+import numpy as np
+
+from latentnn.envs.base import PixelTaskEnv
+from latentnn.errors import LatentnnError
+
+# Render headless by default; a user's own MUJOCO_GL (osmesa, glfw) wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+try:
+    import mujoco
+
+    # gymnasium_robotics prints an unrelated Adroit notice on import; keep stderr clean.
+    with contextlib.redirect_stderr(io.StringIO()):
+        from gymnasium_robotics.envs.maze.maps import U_MAZE
+        from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv as _GRPointMazeEnv
+except ImportError as exc:  # pragma: no cover - depends on the install
+    raise LatentnnError(
+        f"the pointmaze task needs mujoco and gymnasium-robotics ({exc}): "
+        "pip install 'latentnn[sim]' (or: pip install mujoco gymnasium-robotics)"
+    ) from exc
+
+#: D4RL maze2d -> world offset: world = (q - D4RL_OFFSET, D4RL_OFFSET - p)
+D4RL_OFFSET = 1.8
+#: the paper's states (Table "point_maze"), in D4RL maze2d coordinates
+PAPER_STATES: dict[str, tuple[float, float]] = {
+    "a": (0.8, 0.8),
+    "b": (0.8, 1.3),
+    "c": (2.8, 0.8),
+}
+START_CELL = (3, 1)
+GOAL_CELL = (1, 1)
+#: success radius in world units (cells); same as gymnasium-robotics' 0.45
+GOAL_RADIUS = 0.45
+#: collision radius of the point mass (``particle_geom`` in point.xml)
+BALL_RADIUS = 0.1
+#: physics steps (0.01 s each) per env step: 0.05 s, so the ball (speed capped
+#: at 5 by gymnasium-robotics) moves at most 0.25 cells per step; the scripted
+#: policy then needs ~35 steps round the U, well inside the 100-step limit
+FRAME_SKIP = 5
+#: width of the views in world units: the 5-cell maze plus a thin margin, and
+#: two cells around the ball
+TOP_EXTENT = 5.2
+FOLLOW_EXTENT = 2.0
+#: height of the floor plane in point.xml
+GROUND_Z = -0.1
+
+
+# Renderers left to the garbage collector at interpreter exit try to free their
+# EGL context after mujoco.egl has terminated the display, and print tracebacks.
+# The hook is registered after the first renderer exists, so that (atexit being
+# last-in first-out) it runs before mujoco.egl's own exit handler.
+_LIVE_ENVS: weakref.WeakSet = weakref.WeakSet()
+_EXIT_HOOK_REGISTERED = False
+
+
+def _close_live_envs() -> None:
+    for env in list(_LIVE_ENVS):
+        env.close()
+
+
+def d4rl_to_xy(d4rl_xy) -> np.ndarray:
+    """D4RL maze2d ``(p, q)`` -> gymnasium-robotics world ``(x, y)``; float64 [..., 2]."""
+    d = np.asarray(d4rl_xy, dtype=np.float64)
+    return np.stack([d[..., 1] - D4RL_OFFSET, D4RL_OFFSET - d[..., 0]], axis=-1)
+
+
+def xy_to_d4rl(xy) -> np.ndarray:
+    """Inverse of :func:`d4rl_to_xy`; float64 [..., 2]."""
+    w = np.asarray(xy, dtype=np.float64)
+    return np.stack([D4RL_OFFSET - w[..., 1], w[..., 0] + D4RL_OFFSET], axis=-1)
+
+
+def cell_to_xy(row: int, col: int) -> np.ndarray:
+    """Centre of maze cell (row, col) in world coordinates (gymnasium-robotics)."""
+    n = len(U_MAZE)
+    return np.array([col + 0.5 - n / 2, n / 2 - row - 0.5], dtype=np.float64)
+
+
+def xy_to_cell(xy) -> tuple[int, int]:
+    """The (row, col) of the cell containing world point ``xy``."""
+    n = len(U_MAZE)
+    return int(np.floor(n / 2 - xy[1])), int(np.floor(xy[0] + n / 2))
+
+
+def is_free(xy, radius: float = BALL_RADIUS) -> bool:
+    """True if a ball of ``radius`` at world ``xy`` overlaps no wall and is inside the maze."""
+    xy = np.asarray(xy, dtype=np.float64)
+    for i, row in enumerate(U_MAZE):
+        for j, cell in enumerate(row):
+            if cell != 1:
+                continue
+            c = cell_to_xy(i, j)
+            # distance from the point to the axis-aligned unit box of this wall
+            gap = np.maximum(np.abs(xy - c) - 0.5, 0.0)
+            if np.hypot(*gap) < radius:
+                return False
+    return True
+
+
+class PointMazeEnv(PixelTaskEnv):
+    """Sparse-reward U-maze navigation from two top-down cameras.
+
+    Action: float32 [7] in [-1, 1]; dims 0-1 are the point mass's x/y force
+    (the underlying env's [-1, 1] action, gear 100), dims 2-6 are ignored.
+    ``info["gt"]``: ``pos`` [2], ``vel`` [2], ``goal`` [2] in world coordinates.
+    Reset options: ``{"d4rl_pos": (p, q)}`` or ``{"pos": (x, y)}`` start exactly
+    there at rest (no noise); otherwise the start is the start cell centre plus
+    uniform noise of ``start_noise`` per axis.
+    """
+
+    camera_names = ("top", "follow")
+    task = "pointmaze"
+
+    def __init__(
+        self,
+        image_size: int = 64,
+        max_steps: int = 100,
+        r_done: float = 100.0,
+        r_live: float = -1.0,
+        seed: int | None = None,
+        start_noise: float = 0.1,
+        frame_skip: int = FRAME_SKIP,
+    ) -> None:
+        super().__init__(image_size, max_steps, r_done, r_live, seed)
+        self.start_noise = float(start_noise)
+        self.frame_skip = int(frame_skip)
+        self.goal = cell_to_xy(*GOAL_CELL)
+        self._sim = _GRPointMazeEnv(maze_map=U_MAZE, continuing_task=False)
+        # the model is loaded; the generated XML in /tmp is no longer needed
+        with contextlib.suppress(OSError):
+            os.remove(self._sim.tmp_xml_file_path)
+        self._point = self._sim.point_env
+        self.model = self._point.model
+        self.data = self._point.data
+        # goal marker: an opaque red disc on the floor (a sphere centred at ground
+        # level), drawn under the ball so the ball stays visible on the goal
+        target = self._sim.target_site_id
+        self.model.site_pos[target] = (*self.goal, GROUND_Z)
+        self.model.site_rgba[target] = (0.85, 0.1, 0.1, 1.0)
+        # MuJoCo takes a free camera's projection from the model: orthographic,
+        # with fovy read as the view height in world units (set per camera)
+        self.model.vis.global_.orthographic = 1
+        try:
+            self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+        except Exception as exc:  # mujoco raises a bare Exception / FatalError on GL failure
+            # the backend is fixed when mujoco is first imported, maybe before us
+            backend = getattr(mujoco.gl_context, "_MUJOCO_GL", "") or "glfw (default)"
+            raise LatentnnError(
+                f"could not create a MuJoCo offscreen renderer with the {backend} backend "
+                f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}): install "
+                "EGL (apt-get install libegl1 libgl1) or OSMesa and set MUJOCO_GL=egl or "
+                "osmesa before anything imports mujoco"
+            ) from exc
+        _LIVE_ENVS.add(self)
+        global _EXIT_HOOK_REGISTERED
+        if not _EXIT_HOOK_REGISTERED:
+            atexit.register(_close_live_envs)
+            _EXIT_HOOK_REGISTERED = True
+        self._cameras = [self._make_camera(), self._make_camera()]
+        self._set_ball(cell_to_xy(*START_CELL))
+
+    # ---- placement --------------------------------------------------------
+    @staticmethod
+    def _make_camera() -> mujoco.MjvCamera:
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        # looking straight down; azimuth 90 puts world +y at the image top
+        cam.elevation = -90.0
+        cam.azimuth = 90.0
+        cam.distance = 5.0  # above the 0.4-high walls; scale comes from the extent
+        return cam
+
+    def _set_ball(self, xy) -> None:
+        xy = np.asarray(xy, dtype=np.float64).reshape(2)
+        if not is_free(xy):
+            raise LatentnnError(
+                f"position {tuple(np.round(xy, 3))} (world) / "
+                f"{tuple(np.round(xy_to_d4rl(xy), 3))} (D4RL) is inside or touching a wall "
+                "of the U-maze: pick a free cell"
+            )
+        self._point.set_state(xy, np.zeros(2))
+
+    def place(self, d4rl_xy) -> np.ndarray:
+        """Put the ball at rest at D4RL maze2d ``(p, q)``; return uint8 [6, H, W].
+
+        Does not change the step counter (for distance analyses, not rollouts).
+        """
+        self._set_ball(d4rl_to_xy(d4rl_xy))
+        return self._observe()
+
+    def world_to_pixel(self, xy) -> np.ndarray:
+        """Camera-0 (row, col) pixel coordinates (float) of world ``xy``."""
+        s = self.image_size
+        xy = np.asarray(xy, dtype=np.float64)
+        col = (xy[..., 0] / TOP_EXTENT + 0.5) * s - 0.5
+        row = (0.5 - xy[..., 1] / TOP_EXTENT) * s - 0.5
+        return np.stack([row, col], axis=-1)
+
+    # ---- PixelTaskEnv hooks -------------------------------------------------
+    def _reset_sim(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
+        if "d4rl_pos" in options:
+            xy = d4rl_to_xy(options["d4rl_pos"])
+        elif "pos" in options:
+            xy = np.asarray(options["pos"], dtype=np.float64)
+        else:
+            xy = cell_to_xy(*START_CELL) + rng.uniform(-1, 1, 2) * self.start_noise
+        self._point.data.time = 0.0
+        self._set_ball(xy)
+
+    def _apply_action(self, action: np.ndarray) -> None:
+        ctrl = action[:2].astype(np.float64)
+        # step the inner env one physics step at a time: it clips the ball's
+        # speed before every step, as gymnasium-robotics does
+        for _ in range(self.frame_skip):
+            self._point.step(ctrl)
+
+    def _is_success(self) -> bool:
+        return bool(np.linalg.norm(self.data.qpos[:2] - self.goal) <= GOAL_RADIUS)
+
+    def _ground_truth(self) -> dict[str, np.ndarray]:
+        return {
+            "pos": self.data.qpos[:2].copy(),
+            "vel": self.data.qvel[:2].copy(),
+            "goal": self.goal.copy(),
+        }
+
+    def _render_cameras(self) -> list[np.ndarray]:
+        frames = []
+        ball = np.array([*self.data.qpos[:2], 0.0])
+        for cam, lookat, extent in (
+            (self._cameras[0], np.zeros(3), TOP_EXTENT),
+            (self._cameras[1], ball, FOLLOW_EXTENT),
+        ):
+            cam.lookat[:] = lookat
+            # for an orthographic free camera, fovy is the view height in metres
+            self.model.vis.global_.fovy = extent
+            self._renderer.update_scene(self.data, camera=cam)
+            frames.append(self._renderer.render())
+        return frames
+
+    def close(self) -> None:
+        renderer = getattr(self, "_renderer", None)
+        if renderer is not None:
+            renderer.close()
+            self._renderer = None
+        sim = getattr(self, "_sim", None)
+        if sim is not None:
+            sim.close()
+            self._sim = None
+        super().close()

@@ -1,0 +1,198 @@
+"""Demonstration-guided dense reward (paper Eq. "demo_reward", DESIGN.md "ADM distance").
+
+For a sampled transition (o, a, o', r, d):
+
+    r_dense = r + alpha^(T_i* - t*) * r_e   if d(o', o_t*^i*) <= epsilon and o' is not a goal
+    r_dense = r                             otherwise
+
+with (i*, t*) the nearest demo observation under ADM. The reward depends on the
+*current* encoder, so it is computed when the batch is sampled, never stored.
+
+Encoding o' is the expensive part: the model encoder's two stride-1 convs cost
+about 20-30 ms for 128 frames at the cpu-preset size (64 px, crop 56), i.e.
+30-50% of a cpu-preset SAC update (50-100 ms), while the nearest-neighbour search
+over 10k demo states costs ~1 ms. So latents of o' are cached per replay slot
+(keyed by ``Batch.index``) and encoded lazily: a slot is re-encoded only when the
+model changed since it was cached (``on_model_update`` bumps a version) or its
+frame changed (the ring overwrote it; detected with an exact 64-bit fingerprint
+of the frame, ~0.2 ms per batch). Every frame is thus encoded at most once per
+model version, never more often than at sample time, and the result equals what
+the current encoder gives. Measured costs: benchmarks/results/explore_cost.md.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from latentnn.config import ExploreConfig
+from latentnn.latent.metric import DemoIndex
+from latentnn.latent.model import LatentModel
+from latentnn.replay import Batch
+
+FINGERPRINT_SEED = 2024
+
+
+def dense_reward(
+    reward: torch.Tensor,
+    terminated: torch.Tensor,
+    dist: torch.Tensor,
+    epsilon: float,
+    t_star: torch.Tensor,
+    T_star: torch.Tensor,
+    alpha: float,
+    bonus: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Paper Eq. "demo_reward". All [B]; returns (r_dense float32 [B], bonus float32 [B])."""
+    close = (dist <= epsilon) & (terminated == 0)
+    steps_to_go = (T_star - t_star).to(torch.float64)
+    scale = torch.pow(torch.tensor(alpha, dtype=torch.float64), steps_to_go) * bonus
+    extra = torch.where(close, scale, torch.zeros_like(scale)).to(torch.float32)
+    return reward.to(torch.float32) + extra, extra
+
+
+class FrameFingerprint:
+    """Exact-arithmetic 64-bit linear hash of uint8 frames: [B, ...] -> int64 [B].
+
+    The frame bytes are read as int64 words and summed with random odd weights;
+    integer arithmetic wraps mod 2^64, so the result does not depend on batch size
+    or summation order, and two different frames collide with probability ~2^-63.
+    """
+
+    def __init__(self, frame_numel: int, device: torch.device) -> None:
+        self.words = frame_numel // 8 if frame_numel % 8 == 0 else 0
+        n = self.words or frame_numel
+        gen = torch.Generator().manual_seed(FINGERPRINT_SEED)
+        w = torch.randint(-(2**62), 2**62, (n,), generator=gen, dtype=torch.int64) | 1
+        self.weights = w.to(device)
+
+    def __call__(self, frames: torch.Tensor) -> torch.Tensor:
+        flat = frames.contiguous().flatten(1)
+        flat = flat.view(torch.int64) if self.words else flat.to(torch.int64)
+        return (flat * self.weights).sum(-1)
+
+
+class SlotLatentCache:
+    """Latent of o' per replay slot of o, valid for one model version.
+
+    latents float32 [S, d], version int64 [S] (-1 = never filled), fingerprint
+    int64 [S]; grown on demand, so it needs no buffer size.
+    """
+
+    def __init__(self, latent_dim: int, device: torch.device) -> None:
+        self.device = device
+        self.latent_dim = latent_dim
+        self.version = 0
+        self.latents = torch.zeros(0, latent_dim, device=device)
+        self.slot_version = torch.zeros(0, dtype=torch.long, device=device)
+        self.fingerprint = torch.zeros(0, dtype=torch.long, device=device)
+        self._fp: FrameFingerprint | None = None
+        self.hits = 0
+        self.misses = 0
+
+    def invalidate(self) -> None:
+        """The encoder changed: every cached latent is stale (hit counters restart)."""
+        self.version += 1
+        self.hits = self.misses = 0
+
+    def _grow(self, size: int) -> None:
+        old = self.latents.shape[0]
+        if size <= old:
+            return
+        new = max(size, 2 * old, 1024)
+        pad = new - old
+        self.latents = torch.cat([self.latents, self.latents.new_zeros(pad, self.latent_dim)])
+        self.slot_version = torch.cat([self.slot_version, self.slot_version.new_full((pad,), -1)])
+        self.fingerprint = torch.cat([self.fingerprint, self.fingerprint.new_zeros(pad)])
+
+    def lookup(self, slots: torch.Tensor, next_obs: torch.Tensor, encode) -> torch.Tensor:
+        """Latents [B, d] of ``next_obs`` (uint8 [B, 6, H, W]) of transitions at ``slots``
+        (int64 [B]); ``encode(obs_u8) -> [n, d]`` is called on the stale rows only."""
+        if self._fp is None:
+            self._fp = FrameFingerprint(next_obs[0].numel(), self.device)
+        slots = slots.to(self.device)
+        self._grow(int(slots.max()) + 1)
+        fp = self._fp(next_obs)
+        fresh = (self.slot_version[slots] == self.version) & (self.fingerprint[slots] == fp)
+        stale = (~fresh).nonzero().squeeze(-1)
+        self.hits += int(fresh.sum())
+        self.misses += int(stale.numel())
+        if stale.numel():
+            rows = slots[stale]
+            self.latents[rows] = encode(next_obs[stale])
+            self.fingerprint[rows] = fp[stale]
+            self.slot_version[rows] = self.version
+        return self.latents[slots]
+
+
+class ExplorationReward:
+    """Reward hook for the SAC update: ``hook(batch) -> (r_dense float32 [B], metrics)``.
+
+    model: the latent model whose encoder defines ADM; index: the demo index built
+    on it; cache: cache o' latents per slot (default ``cfg.cache_latents``) or
+    encode every o' at sample time. Call ``on_model_update()`` after each model
+    training phase.
+    """
+
+    def __init__(
+        self,
+        model: LatentModel,
+        index: DemoIndex,
+        cfg: ExploreConfig,
+        crop_size: int,
+        cache: bool | None = None,
+    ) -> None:
+        if crop_size != model.crop_size:
+            raise ValueError(f"crop_size {crop_size} differs from the model's {model.crop_size}")
+        if index.squared != cfg.squared:
+            raise ValueError("DemoIndex.squared must match ExploreConfig.squared")
+        self.model = model
+        self.index = index
+        self.cfg = cfg
+        self.crop_size = int(crop_size)
+        self.use_cache = cfg.cache_latents if cache is None else bool(cache)
+        self.cache = SlotLatentCache(model.latent_dim, index.device)
+
+    def _encode(self, obs_u8: torch.Tensor) -> torch.Tensor:
+        # float32 regardless of an enclosing autocast: the demo latents are float32
+        with torch.autocast(obs_u8.device.type, enabled=False):
+            return self.model.embed(obs_u8.to(self.index.device))
+
+    @torch.no_grad()
+    def next_latents(self, batch: Batch) -> torch.Tensor:
+        """ADM embedding of each o' in the batch with the current encoder -> [B, d]."""
+        if self.use_cache:
+            return self.cache.lookup(batch.index, batch.next_obs, self._encode)
+        return self._encode(batch.next_obs)
+
+    @torch.no_grad()
+    def __call__(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        z = self.next_latents(batch)
+        dist, t_star, T_star = self.index.nearest(z)
+        dev = batch.reward.device
+        reward, extra = dense_reward(
+            batch.reward.to(dist.device),
+            batch.terminated.to(dist.device),
+            dist,
+            self.index.epsilon,
+            t_star,
+            T_star,
+            self.cfg.alpha,
+            self.cfg.bonus,
+        )
+        metrics = {
+            "explore/bonus_rate": float((extra != 0).float().mean()),
+            "explore/mean_bonus": float(extra.mean()),
+            "explore/epsilon": float(self.index.epsilon),
+            # steps to success of the nearest demo state, over the whole batch
+            "explore/mean_steps_to_goal": float((T_star - t_star).float().mean()),
+            "explore/mean_distance": float(dist.mean()),
+        }
+        if self.use_cache:
+            total = self.cache.hits + self.cache.misses
+            metrics["explore/cache_hit_rate"] = self.cache.hits / max(total, 1)
+        return reward.to(dev), metrics
+
+    def on_model_update(self) -> None:
+        """Re-encode the demos (new latents and epsilon) and drop cached o' latents."""
+        self.index.refresh()
+        self.cache.invalidate()

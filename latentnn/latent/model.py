@@ -1,0 +1,325 @@
+"""E2C-style latent model: encoder E_phi, decoder D_theta, locally-linear dynamics M_psi.
+
+Paper section "Augmentation-invariant Distance Metric" and the appendix network
+listings; DESIGN.md "Latent model" fixes the loss:
+
+    recon(o | z) + recon(o' | z'_hat) + KL(q(z|f(o)) || N(0, I))
+        + lambda * KL(N(A mu + B a + c, A Sigma A^T) || q(z'|f(o')))
+
+with f a random crop, z = mu + sigma * eps (reparameterisation), A = I + u v^T
+and z'_hat = A z + B a + c. The decoder always predicts the *un-augmented* full
+image, so the encoder learns to ignore where the crop was taken.
+
+Decoder likelihood: a Gaussian with a *fixed* standard deviation
+``cfg.decoder_std`` on pixels scaled to [0, 1] (default 1.0, the unit-variance
+choice), i.e. ``sum((x_hat - x)^2) / (2 std^2)`` per image, constant dropped.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from latentnn.agent.augment import center_crop, random_crop
+from latentnn.config import LatentConfig
+
+LOG_STD_MIN, LOG_STD_MAX = -8.0, 4.0
+# |det A| = |1 + v.u| is floored here so a (rare) near-singular A cannot make the
+# dynamics KL infinite; the floor is far below any value seen in training.
+DET_FLOOR = 1e-6
+
+
+# ---- closed-form Gaussian KLs ---------------------------------------------
+def kl_std_normal(mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """KL(N(mu, diag(exp(log_std)^2)) || N(0, I)), summed over the last dim -> [B]."""
+    return 0.5 * (mu.pow(2) + torch.exp(2 * log_std) - 1.0 - 2 * log_std).sum(-1)
+
+
+def kl_diag(
+    mu1: torch.Tensor, log_std1: torch.Tensor, mu2: torch.Tensor, log_std2: torch.Tensor
+) -> torch.Tensor:
+    """KL(N(mu1, diag s1^2) || N(mu2, diag s2^2)) for [B, d] inputs -> [B]."""
+    var_ratio = torch.exp(2 * (log_std1 - log_std2))
+    maha = (mu2 - mu1).pow(2) * torch.exp(-2 * log_std2)
+    return 0.5 * (var_ratio + maha - 1.0 - 2 * (log_std1 - log_std2)).sum(-1)
+
+
+def kl_full_diag(
+    mean1: torch.Tensor, cov1: torch.Tensor, mu2: torch.Tensor, log_std2: torch.Tensor
+) -> torch.Tensor:
+    """KL(N(mean1, cov1) || N(mu2, diag s2^2)) for any SPD cov1 [B, d, d] -> [B].
+
+    General reference (log det via Cholesky); the model uses the O(d) low-rank
+    form ``kl_lowrank_diag`` below, which this function checks in the tests.
+    """
+    d = mean1.shape[-1]
+    inv_var2 = torch.exp(-2 * log_std2)
+    trace = (torch.diagonal(cov1, dim1=-2, dim2=-1) * inv_var2).sum(-1)
+    maha = ((mu2 - mean1).pow(2) * inv_var2).sum(-1)
+    chol = torch.linalg.cholesky(cov1)
+    logdet1 = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    logdet2 = 2 * log_std2.sum(-1)
+    return 0.5 * (trace + maha - d + logdet2 - logdet1)
+
+
+def kl_lowrank_diag(
+    mean1: torch.Tensor,
+    log_std1: torch.Tensor,
+    u: torch.Tensor,
+    v: torch.Tensor,
+    mu2: torch.Tensor,
+    log_std2: torch.Tensor,
+) -> torch.Tensor:
+    """KL(N(mean1, A Sigma A^T) || N(mu2, diag s2^2)), A = I + u v^T, Sigma = diag s1^2.
+
+    All inputs [B, d] -> [B]. Closed form in O(d), no d x d matrix:
+      diag(A Sigma A^T)_i = s1_i^2 + 2 u_i v_i s1_i^2 + u_i^2 sum_j v_j^2 s1_j^2
+      log det(A Sigma A^T) = 2 log|1 + v.u| + 2 sum_i log s1_i   (matrix determinant lemma)
+    """
+    d = mean1.shape[-1]
+    var1 = torch.exp(2 * log_std1)
+    inv_var2 = torch.exp(-2 * log_std2)
+    vsv = (v.pow(2) * var1).sum(-1, keepdim=True)  # [B, 1]
+    diag_cov1 = var1 + 2 * u * v * var1 + u.pow(2) * vsv
+    trace = (diag_cov1 * inv_var2).sum(-1)
+    maha = ((mu2 - mean1).pow(2) * inv_var2).sum(-1)
+    det_a = 1.0 + (u * v).sum(-1)
+    logdet1 = 2 * torch.log(det_a.abs().clamp_min(DET_FLOOR)) + 2 * log_std1.sum(-1)
+    logdet2 = 2 * log_std2.sum(-1)
+    return 0.5 * (trace + maha - d + logdet2 - logdet1)
+
+
+def transition_matrix(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """A = I + u v^T: u, v [B, d] -> [B, d, d] (for tests and analysis; the loss never
+    materialises A)."""
+    eye = torch.eye(u.shape[-1], dtype=u.dtype, device=u.device)
+    return eye + u.unsqueeze(-1) * v.unsqueeze(-2)
+
+
+def predicted_cov(u: torch.Tensor, v: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """Sigma' = A diag(exp(log_std)^2) A^T -> [B, d, d]."""
+    a = transition_matrix(u, v)
+    return a @ torch.diag_embed(torch.exp(2 * log_std)) @ a.transpose(-1, -2)
+
+
+def apply_transition(
+    z: torch.Tensor, u: torch.Tensor, v: torch.Tensor, b: torch.Tensor, c: torch.Tensor, a
+) -> torch.Tensor:
+    """A z + B a + c with A = I + u v^T, without forming A.
+
+    z, u, v, c: [N, d]; b: [N, d, action_dim]; a: [N, action_dim] -> [N, d].
+    """
+    return z + u * (v * z).sum(-1, keepdim=True) + (b @ a.unsqueeze(-1)).squeeze(-1) + c
+
+
+# ---- networks -----------------------------------------------------------------
+def _conv_block(c_in: int, c_out: int, stride: int) -> list[nn.Module]:
+    # GroupNorm(1, C) is LayerNorm over (C, H, W) per image with a per-channel
+    # affine: the appendix's "LayerNorm(Conv2D)", independent of the crop size
+    # and fast in channels_last.
+    return [nn.Conv2d(c_in, c_out, 3, stride=stride), nn.GroupNorm(1, c_out), nn.ReLU()]
+
+
+class Encoder(nn.Module):
+    """E_phi: float [B, 6, S, S] in [0, 1] -> (mu, log_std), each float [B, latent_dim]."""
+
+    def __init__(self, in_channels: int, crop_size: int, cfg: LatentConfig) -> None:
+        super().__init__()
+        ch = cfg.encoder_channels
+        self.convs = nn.Sequential(
+            *_conv_block(in_channels, ch, 2), *_conv_block(ch, ch, 1), *_conv_block(ch, ch, 1)
+        )
+        with torch.no_grad():  # infer the flatten size instead of hard-coding it
+            flat = self.convs(torch.zeros(1, in_channels, crop_size, crop_size)).numel()
+        h = cfg.encoder_hidden
+        self.mlp = nn.Sequential(
+            nn.Linear(flat, h),
+            nn.ReLU(),
+            nn.Linear(h, h),
+            nn.ReLU(),
+            nn.Linear(h, 2 * cfg.latent_dim),
+        )
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.mlp(self.convs(x).flatten(1))
+        mu, log_std = out.chunk(2, dim=-1)
+        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+
+class Decoder(nn.Module):
+    """D_theta: float [B, latent_dim] -> float [B, 6, H, W] (mean image, [0, 1] scale).
+
+    MLP to ``decoder_channels x H/8 x W/8``, then 3 x (nearest upsample x2 + conv3x3)
+    with ReLU between; the last conv outputs the 6 image channels.
+    """
+
+    def __init__(self, out_shape: tuple[int, int, int], cfg: LatentConfig) -> None:
+        super().__init__()
+        c_out, h, w = out_shape
+        if h % 8 or w % 8:
+            raise ValueError(f"decoder needs H and W divisible by 8, got {h}x{w}")
+        ch, hid = cfg.decoder_channels, cfg.decoder_hidden
+        self.base_shape = (ch, h // 8, w // 8)
+        self.mlp = nn.Sequential(
+            nn.Linear(cfg.latent_dim, hid),
+            nn.ReLU(),
+            nn.Linear(hid, hid),
+            nn.ReLU(),
+            nn.Linear(hid, math.prod(self.base_shape)),
+            nn.ReLU(),
+        )
+        self.conv1 = nn.Conv2d(ch, ch, 3, padding=1)
+        self.conv2 = nn.Conv2d(ch, ch, 3, padding=1)
+        self.conv3 = nn.Conv2d(ch, c_out, 3, padding=1)
+        self.channels_last = False
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        x = self.mlp(z).view(-1, *self.base_shape)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        x = F.relu(self.conv1(F.interpolate(x, scale_factor=2, mode="nearest")))
+        x = F.relu(self.conv2(F.interpolate(x, scale_factor=2, mode="nearest")))
+        return self.conv3(F.interpolate(x, scale_factor=2, mode="nearest"))
+
+
+class Dynamics(nn.Module):
+    """M_psi: z [B, d] -> (u [B, d], v [B, d], B [B, d, action_dim], c [B, d])."""
+
+    def __init__(self, latent_dim: int, action_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.d, self.k = latent_dim, action_dim
+        out = latent_dim * (3 + action_dim)
+        self.mlp = nn.Sequential(
+            nn.Linear(latent_dim, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, out),
+        )
+        # Start near A = I, B = 0, c = 0 (identity dynamics) so the first updates are
+        # stable; small, not zero, so u and v do not sit at the u = v = 0 saddle.
+        last = self.mlp[-1]
+        with torch.no_grad():
+            last.weight.mul_(0.1)
+            last.bias.zero_()
+
+    def forward(self, z: torch.Tensor):
+        out = self.mlp(z)
+        d, k = self.d, self.k
+        u, v, c = out[:, :d], out[:, d : 2 * d], out[:, 2 * d : 3 * d]
+        b = out[:, 3 * d :].reshape(-1, d, k)
+        return u, v, b, c
+
+
+class LatentModel(nn.Module):
+    """Encoder + decoder + locally-linear dynamics, trained on (o, a, o') transitions.
+
+    obs_shape: (6, H, W) of the full uint8 observation; the encoder sees
+    ``crop_size x crop_size`` crops, the decoder predicts the full H x W image.
+    """
+
+    def __init__(
+        self,
+        cfg: LatentConfig,
+        obs_shape: tuple[int, int, int] = (6, 128, 128),
+        crop_size: int = 112,
+        action_dim: int = 7,
+    ) -> None:
+        super().__init__()
+        c, h, w = obs_shape
+        if not 8 <= crop_size <= min(h, w):
+            raise ValueError(f"crop_size {crop_size} must be in [8, {min(h, w)}]")
+        self.cfg = cfg
+        self.obs_shape = tuple(obs_shape)
+        self.crop_size = int(crop_size)
+        self.action_dim = int(action_dim)
+        self.latent_dim = cfg.latent_dim
+        self.encoder = Encoder(c, crop_size, cfg)
+        self.decoder = Decoder(self.obs_shape, cfg)
+        self.dynamics = Dynamics(cfg.latent_dim, action_dim, cfg.dynamics_hidden)
+        self.channels_last = False
+
+    def set_channels_last(self, enabled: bool = True) -> LatentModel:
+        """Use the channels_last memory format for the convs (faster with oneDNN on CPU)."""
+        self.channels_last = self.decoder.channels_last = bool(enabled)
+        fmt = torch.channels_last if enabled else torch.contiguous_format
+        return self.to(memory_format=fmt)
+
+    # ---- encoding -------------------------------------------------------------
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs: float [B, 6, S, S] in [0, 1] (already cropped) -> (mu, log_std), float32
+        [B, latent_dim] even under autocast."""
+        if self.channels_last:
+            obs = obs.contiguous(memory_format=torch.channels_last)
+        mu, log_std = self.encoder(obs)
+        return mu.float(), log_std.float()
+
+    @torch.no_grad()
+    def embed(self, obs_u8: torch.Tensor, batch_size: int = 512) -> torch.Tensor:
+        """ADM embedding: encoder means of centre-cropped uint8 obs [N, 6, H, W] -> float32
+        [N, latent_dim], in chunks of ``batch_size``, no grad (DESIGN.md "ADM distance")."""
+        out = []
+        for start in range(0, obs_u8.shape[0], batch_size):
+            chunk = center_crop(obs_u8[start : start + batch_size], self.crop_size)
+            out.append(self.encode(chunk.float().div_(255.0))[0])
+        if not out:
+            return torch.zeros(0, self.latent_dim, device=obs_u8.device)
+        return torch.cat(out)
+
+    # ---- training loss ----------------------------------------------------------
+    def _recon_nll(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Gaussian NLL with fixed std (constant dropped), summed per image -> [B]."""
+        scale = 0.5 / self.cfg.decoder_std**2
+        return scale * (pred.float() - target).pow(2).flatten(1).sum(-1)
+
+    def loss(
+        self,
+        obs_u8: torch.Tensor,
+        action: torch.Tensor,
+        next_obs_u8: torch.Tensor,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Negative ELBO + lambda * dynamics KL, averaged over the batch.
+
+        obs_u8, next_obs_u8: uint8 [B, 6, H, W]; action: float32 [B, action_dim].
+        ``generator`` (CPU) fixes the crops and the reparameterisation noise, so
+        held-out losses are comparable between evaluations.
+        Returns (scalar loss, metrics with float values).
+        """
+        cfg = self.cfg
+        use_dyn = cfg.dynamics_weight > 0 or cfg.next_recon_weight > 0
+        # random crop f(.) on the encoder inputs only; targets are the full images
+        x = random_crop(obs_u8, self.crop_size, generator).float().div_(255.0)
+        mu, log_std = self.encode(x)
+        eps = torch.randn(mu.shape, generator=generator, device="cpu").to(mu.device)
+        z = mu + torch.exp(log_std) * eps
+
+        target = obs_u8.float().div_(255.0)
+        recon = self._recon_nll(self.decoder(z), target)
+        kl = kl_std_normal(mu, log_std)
+        total = recon + kl
+        metrics = {}
+        if use_dyn:
+            x2 = random_crop(next_obs_u8, self.crop_size, generator).float().div_(255.0)
+            mu2, log_std2 = self.encode(x2)
+            u, v, b, c = (t.float() for t in self.dynamics(z))
+            action = action.float()
+            z_next = apply_transition(z, u, v, b, c, action)  # z'_hat = A z + B a + c
+            mean_next = apply_transition(mu, u, v, b, c, action)  # A mu + B a + c
+            next_recon = self._recon_nll(self.decoder(z_next), next_obs_u8.float().div_(255.0))
+            dyn_kl = kl_lowrank_diag(mean_next, log_std, u, v, mu2, log_std2)
+            total = total + cfg.next_recon_weight * next_recon + cfg.dynamics_weight * dyn_kl
+            metrics["next_recon_loss"] = next_recon.mean().item()
+            metrics["dynamics_kl"] = dyn_kl.mean().item()
+        loss = total.mean()
+        pixels = math.prod(self.obs_shape)
+        metrics.update(
+            loss=loss.item(),
+            recon_loss=recon.mean().item(),
+            kl_loss=kl.mean().item(),
+            recon_mse=recon.mean().item() * 2 * cfg.decoder_std**2 / pixels,
+        )
+        return loss, metrics

@@ -1,0 +1,160 @@
+"""Train the latent model on replay transitions "until convergence" (DESIGN.md).
+
+Stopping rule (tested): every ``eval_every`` updates the loss on a held-out set
+of transitions is measured with fixed crops and fixed noise. An evaluation that
+does not beat the best so far by ``min_improvement`` (relative) is a miss; after
+``min_updates`` updates, ``patience`` consecutive misses stop the phase
+("plateau"). ``max_updates`` caps every phase ("max_updates").
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+
+import numpy as np
+import torch
+
+from latentnn.config import LatentConfig
+from latentnn.errors import LatentnnError
+from latentnn.latent.model import LatentModel
+from latentnn.replay import ReplayBuffer
+
+#: ``model/stop_reason`` is logged as the index into this tuple
+STOP_REASONS = ("max_updates", "plateau")
+# Held-out noise/crops are drawn from this seed at every evaluation, so two
+# evaluations differ only by the model.
+VAL_SEED = 12345
+
+
+class ModelTrainer:
+    """Adam on ``LatentModel.loss`` over replay transitions (demos included).
+
+    autocast_dtype: e.g. ``torch.bfloat16`` to run the forward pass under CPU/CUDA
+    autocast (the loss terms themselves are computed in float32), or None.
+    channels_last: use the channels_last memory format for the convs.
+    See benchmarks/results/latent_speed.md for which is faster on which machine.
+    """
+
+    def __init__(
+        self,
+        model: LatentModel,
+        cfg: LatentConfig,
+        device: str | torch.device = "cpu",
+        autocast_dtype: torch.dtype | None = None,
+        channels_last: bool = False,
+    ) -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device)
+        if channels_last:
+            self.model.set_channels_last(True)
+        self.cfg = cfg
+        self.autocast_dtype = autocast_dtype
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.total_updates = 0
+        self.last_stop_reason = ""
+
+    # ---- pieces -------------------------------------------------------------
+    def _autocast(self):
+        if self.autocast_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=self.autocast_dtype)
+
+    def _tensors(self, buffer: ReplayBuffer, slots: np.ndarray):
+        b = buffer.gather(slots)
+        dev = self.device
+        return b.obs.to(dev), b.action.to(dev), b.next_obs.to(dev)
+
+    def update(
+        self, buffer: ReplayBuffer, slots: np.ndarray, generator: torch.Generator | None = None
+    ) -> dict[str, float]:
+        """One gradient step on the transitions at ``slots``."""
+        self.model.train()
+        obs, action, next_obs = self._tensors(buffer, slots)
+        with self._autocast():
+            loss, metrics = self.model.loss(obs, action, next_obs, generator)
+        if not math.isfinite(metrics["loss"]):
+            raise LatentnnError(
+                f"latent model loss became {metrics['loss']} after {self.total_updates} "
+                "updates: lower latent.lr or check the observations"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.total_updates += 1
+        return metrics
+
+    @torch.no_grad()
+    def evaluate(self, buffer: ReplayBuffer, slots: np.ndarray) -> float:
+        """Mean loss over ``slots`` with fixed crops and noise (comparable across calls)."""
+        self.model.eval()
+        gen = torch.Generator().manual_seed(VAL_SEED)
+        total, count = 0.0, 0
+        bs = self.cfg.batch_size
+        for start in range(0, len(slots), bs):
+            chunk = slots[start : start + bs]
+            obs, action, next_obs = self._tensors(buffer, chunk)
+            with self._autocast():
+                _, metrics = self.model.loss(obs, action, next_obs, gen)
+            total += metrics["loss"] * len(chunk)
+            count += len(chunk)
+        return total / max(count, 1)
+
+    def split(self, buffer: ReplayBuffer, rng: np.random.Generator):
+        """(train_slots, val_slots) over the buffer's valid transitions.
+
+        Held out: ``max(val_fraction * N, min_val)`` transitions, at most N // 4; with
+        fewer than 4 transitions the training slots double as the held-out set.
+        """
+        valid = np.flatnonzero(buffer.valid)  # unwritten slots are never valid
+        if len(valid) == 0:
+            raise LatentnnError("cannot train the latent model: the replay buffer is empty")
+        perm = rng.permutation(valid)
+        n_val = min(
+            max(math.ceil(self.cfg.val_fraction * len(perm)), self.cfg.min_val), len(perm) // 4
+        )
+        if n_val == 0:
+            return perm, perm
+        return perm[n_val:], np.sort(perm[:n_val])
+
+    # ---- a training phase ---------------------------------------------------------
+    def fit(self, buffer: ReplayBuffer, rng: np.random.Generator) -> dict[str, float]:
+        """Train until the held-out loss plateaus or ``max_updates``; returns ``model/*``
+        metrics (``model/stop_reason`` = index into ``STOP_REASONS``; the name is in
+        ``self.last_stop_reason``)."""
+        cfg = self.cfg
+        start = time.perf_counter()
+        train_slots, val_slots = self.split(buffer, rng)
+        best, misses, updates, reason = math.inf, 0, 0, "max_updates"
+        val_loss = math.nan
+        window: list[dict[str, float]] = []
+        while updates < cfg.max_updates:
+            slots = train_slots[rng.integers(0, len(train_slots), cfg.batch_size)]
+            window.append(self.update(buffer, slots))
+            window = window[-cfg.eval_every :]
+            updates += 1
+            if updates % cfg.eval_every == 0 or updates == cfg.max_updates:
+                val_loss = self.evaluate(buffer, val_slots)
+                if val_loss < best - cfg.min_improvement * abs(best):
+                    best, misses = val_loss, 0
+                else:
+                    misses += 1
+                if updates >= cfg.min_updates and misses >= cfg.patience:
+                    reason = "plateau"
+                    break
+        self.last_stop_reason = reason
+        metrics = {
+            "model/updates": float(updates),
+            "model/val_loss": float(val_loss),
+            "model/best_val_loss": float(best),
+            "model/stop_reason": float(STOP_REASONS.index(reason)),
+            "model/num_train": float(len(train_slots)),
+            "model/num_val": float(len(val_slots)),
+            "model/seconds": time.perf_counter() - start,
+        }
+        # training metrics averaged over the last eval_every updates
+        for key in window[0] if window else ():
+            name = "train_loss" if key == "loss" else key
+            metrics[f"model/{name}"] = float(np.mean([m[key] for m in window]))
+        return metrics

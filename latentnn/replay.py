@@ -1,0 +1,199 @@
+"""Replay buffer with a protected demonstration segment and p_d sampling.
+
+Storage keeps every frame once. Slot ``i`` holds a frame and the transition
+*from* that frame to the frame in the next slot, so ``o'`` of step t is ``o`` of
+step t+1 and no obs/next_obs pair is duplicated. The last frame of an episode
+occupies a slot whose transition is invalid (one extra frame per episode).
+
+Slots ``[0, D)`` hold the demonstrations and are never overwritten; slots
+``[D, D + capacity)`` are a ring for online experience. Writes are sequential,
+so when slot i is overwritten its predecessor was overwritten just before it
+and no valid transition ever points at a replaced frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from latentnn.demos.episode import Episode
+
+
+@dataclass
+class Batch:
+    """A sampled batch (all tensors on the buffer's device).
+
+    obs, next_obs: uint8   [B, 6, H, W]
+    action:        float32 [B, 7]
+    reward:        float32 [B]   environment (sparse) reward
+    terminated:    float32 [B]   1 where o' is a goal state (no bootstrap)
+    is_demo:       bool    [B]
+    index:         int64   [B]   slot of o (for cached per-slot quantities)
+    """
+
+    obs: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    next_obs: torch.Tensor
+    terminated: torch.Tensor
+    is_demo: torch.Tensor
+    index: torch.Tensor
+
+
+class ReplayBuffer:
+    def __init__(
+        self,
+        obs_shape: tuple[int, int, int],
+        action_dim: int,
+        capacity: int,
+        demos: list[Episode] | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        demos = demos or []
+        self.obs_shape = tuple(obs_shape)
+        self.capacity = int(capacity)
+        self.num_demo_slots = sum(ep.length + 1 for ep in demos)
+        self.num_demo_transitions = sum(ep.length for ep in demos)
+        n = self.num_demo_slots + self.capacity
+        self.frames = np.zeros((n, *self.obs_shape), dtype=np.uint8)
+        self.actions = np.zeros((n, action_dim), dtype=np.float32)
+        self.rewards = np.zeros(n, dtype=np.float32)
+        self.terminated = np.zeros(n, dtype=np.float32)
+        self.valid = np.zeros(n, dtype=bool)
+        self.device = torch.device(device)
+        self._ptr = 0  # next ring position, in [0, capacity)
+        self._filled = 0  # ring slots ever written, capped at capacity
+        self._open = False  # an online episode is in progress
+        self._demo_slots = np.flatnonzero(self._write_demos(demos))
+
+    # ---- writing ----------------------------------------------------------
+    def _write_demos(self, demos: list[Episode]) -> np.ndarray:
+        s = 0
+        for ep in demos:
+            ep.validate()
+            t = ep.length
+            self.frames[s : s + t + 1] = ep.obs
+            self.actions[s : s + t] = ep.actions
+            self.rewards[s : s + t] = ep.rewards
+            self.terminated[s : s + t] = ep.terminated
+            self.valid[s : s + t] = True
+            s += t + 1
+        return self.valid[: self.num_demo_slots].copy()
+
+    def _ring_slot(self, pos: int) -> int:
+        return self.num_demo_slots + pos
+
+    def start_episode(self, obs: np.ndarray) -> None:
+        """Store the first frame of an online episode."""
+        self._write_frame(obs)
+        self._open = True
+
+    def add(
+        self, action: np.ndarray, reward: float, next_obs: np.ndarray, terminated: bool
+    ) -> None:
+        """Store one step: the transition from the last stored frame to ``next_obs``.
+
+        A truncated step is stored with ``terminated=False`` so it bootstraps.
+        """
+        if not self._open:
+            raise RuntimeError("call start_episode(obs) before add()")
+        prev = self._ring_slot((self._ptr - 1) % self.capacity)
+        self._write_frame(next_obs)
+        self.actions[prev] = action
+        self.rewards[prev] = reward
+        self.terminated[prev] = float(terminated)
+        self.valid[prev] = True
+
+    def _write_frame(self, obs: np.ndarray) -> None:
+        slot = self._ring_slot(self._ptr)
+        self.frames[slot] = obs
+        self.valid[slot] = False  # its transition is unknown until the next frame
+        self._ptr = (self._ptr + 1) % self.capacity
+        self._filled = min(self._filled + 1, self.capacity)
+
+    def _next_slot(self, slots: np.ndarray) -> np.ndarray:
+        ring = slots >= self.num_demo_slots
+        nxt = slots + 1
+        nxt[ring] = self.num_demo_slots + (slots[ring] - self.num_demo_slots + 1) % self.capacity
+        return nxt
+
+    # ---- reading ----------------------------------------------------------
+    def __len__(self) -> int:
+        """Number of valid transitions (demo + online)."""
+        return int(self.valid[: self.num_demo_slots + self._filled].sum())
+
+    @property
+    def num_online(self) -> int:
+        return len(self) - self.num_demo_transitions
+
+    def bytes_per_transition(self) -> float:
+        """Memory of the ring per stored transition at full capacity (frames dominate)."""
+        per_slot = (
+            self.frames[0].nbytes + self.actions[0].nbytes + 4 + 4 + 1  # reward, term, valid
+        )
+        return per_slot
+
+    def sample_slots(
+        self, batch_size: int, demo_fraction: float, rng: np.random.Generator
+    ) -> np.ndarray:
+        """Slots of a batch: ceil(p_d * b) demo transitions, the rest uniform over all."""
+        n_demo = math.ceil(demo_fraction * batch_size - 1e-9) if self.num_demo_transitions else 0
+        n_demo = min(n_demo, batch_size)
+        demo = self._demo_slots[rng.integers(0, len(self._demo_slots), n_demo)]
+        rest = self._sample_uniform(batch_size - n_demo, rng)
+        return np.concatenate([demo, rest])
+
+    def _sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Uniform over valid slots by rejection (invalid slots are ~1 per episode)."""
+        hi = self.num_demo_slots + self._filled
+        if n and len(self) == 0:
+            raise RuntimeError("replay buffer is empty")
+        out = np.empty(0, dtype=np.int64)
+        while len(out) < n:
+            cand = rng.integers(0, hi, 2 * (n - len(out)) + 8)
+            out = np.concatenate([out, cand[self.valid[cand]]])
+        return out[:n]
+
+    def gather(self, slots: np.ndarray) -> Batch:
+        nxt = self._next_slot(slots)
+        dev = self.device
+        return Batch(
+            obs=torch.from_numpy(self.frames[slots]).to(dev),
+            action=torch.from_numpy(self.actions[slots]).to(dev),
+            reward=torch.from_numpy(self.rewards[slots]).to(dev),
+            next_obs=torch.from_numpy(self.frames[nxt]).to(dev),
+            terminated=torch.from_numpy(self.terminated[slots]).to(dev),
+            is_demo=torch.from_numpy(slots < self.num_demo_slots).to(dev),
+            index=torch.from_numpy(slots.astype(np.int64)).to(dev),
+        )
+
+    def sample(self, batch_size: int, demo_fraction: float, rng: np.random.Generator) -> Batch:
+        return self.gather(self.sample_slots(batch_size, demo_fraction, rng))
+
+    # ---- checkpointing ----------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "ptr": self._ptr,
+            "filled": self._filled,
+            "open": self._open,
+            "num_demo_slots": self.num_demo_slots,
+            "capacity": self.capacity,
+        }
+
+    def save(self, folder: Path) -> None:
+        """Write the used part of the arrays (np.save, no compression: fast)."""
+        hi = self.num_demo_slots + self._filled
+        for name in ("frames", "actions", "rewards", "terminated", "valid"):
+            np.save(folder / f"replay_{name}.npy", getattr(self, name)[:hi])
+
+    def load(self, folder: Path, state: dict) -> None:
+        if state["num_demo_slots"] != self.num_demo_slots or state["capacity"] != self.capacity:
+            raise ValueError("replay layout differs (demo set or capacity changed)")
+        for name in ("frames", "actions", "rewards", "terminated", "valid"):
+            arr = np.load(folder / f"replay_{name}.npy", mmap_mode="r")
+            getattr(self, name)[: len(arr)] = arr
+        self._ptr, self._filled, self._open = state["ptr"], state["filled"], state["open"]

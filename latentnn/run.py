@@ -1,0 +1,161 @@
+"""Build a training run from a config: env, demos, buffer, agent, model stage.
+
+This is the one place that knows how the pieces fit; ``train.Trainer`` only
+receives them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+
+from latentnn.checkpoint import find_checkpoint, load_state
+from latentnn.config import Config, from_dict, to_dict, use_exploration, value_bounds
+from latentnn.errors import LatentnnError
+from latentnn.logger import Logger
+from latentnn.replay import ReplayBuffer
+from latentnn.runtime import Runtime, make_runtime
+from latentnn.train import Trainer
+
+ROBOSUITE_TASKS = ("lift", "door", "stack", "move_can")
+# keys that may differ between a checkpoint and the run that resumes it
+RESUMABLE_KEYS = {
+    "train.steps",
+    "train.device",
+    "train.num_threads",
+    "train.log_every",
+    "train.checkpoint_every",
+    "train.video_every_evals",
+    "train.fast_cpu",
+    "preset",
+}
+
+
+def make_task_env(cfg: Config, seed: int):
+    from latentnn.envs import make_env
+
+    e = cfg.env
+    kwargs: dict[str, Any] = {}
+    if e.task in ROBOSUITE_TASKS:
+        kwargs = {"shadows": not e.fast_render, "reflections": not e.fast_render}
+    return make_env(
+        e.task,
+        image_size=e.image_size,
+        seed=seed,
+        max_steps=e.max_steps,
+        r_done=e.r_done,
+        r_live=e.r_live,
+        **kwargs,
+    )
+
+
+def load_run_demos(cfg: Config, path: Path | None):
+    if path is None:
+        if cfg.train.method != "rad" or use_exploration(cfg):
+            raise LatentnnError(
+                f"method {cfg.train.method} needs demonstrations: pass --demos FILE "
+                f"(make one with `latentnn collect --task {cfg.env.task}`)"
+            )
+        return []
+    from latentnn.demos.io import load_demos
+
+    episodes, _ = load_demos(Path(path), image_size=cfg.env.image_size, task=cfg.env.task)
+    return episodes
+
+
+def config_diff(saved: dict[str, Any], current: dict[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for key in sorted(set(saved) | set(current)):
+        name = f"{prefix}{key}"
+        a, b = saved.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_diff(a, b, f"{name}.")
+        elif a != b and name not in RESUMABLE_KEYS:
+            out.append(f"{name}: checkpoint {a!r} vs now {b!r}")
+    return out
+
+
+def build_model_stage(cfg: Config, demos, obs_shape, runtime: Runtime):
+    """The latent model + ADM index + exploration reward (method ``full``)."""
+    from latentnn.latent.stage import LatentStage
+
+    return LatentStage(cfg, demos, obs_shape, runtime)
+
+
+def build_trainer(
+    cfg: Config, demos_path: Path | None, run_dir: Path, resume: bool = False, progress: bool = True
+) -> Trainer:
+    run_dir = Path(run_dir)
+    ckpt = find_checkpoint(run_dir)
+    if ckpt is not None and not resume:
+        raise LatentnnError(
+            f"{run_dir} already holds a run: pass --resume to continue it or "
+            f"choose another --run-dir"
+        )
+    state = None
+    if ckpt is not None:
+        state = load_state(ckpt)
+        diff = config_diff(state["config"], to_dict(cfg))
+        if diff:
+            raise LatentnnError(
+                f"checkpoint in {run_dir} is from another config ({'; '.join(diff)})"
+                f"; resume with the same options or use a new --run-dir"
+            )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+    seed = cfg.train.seed
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    runtime = make_runtime(cfg.train)
+    demos = load_run_demos(cfg, demos_path)
+    env = make_task_env(cfg, seed)
+    obs_shape = env.observation_space.shape
+    action_dim = env.action_space.shape[0]
+    buffer = ReplayBuffer(obs_shape, action_dim, cfg.replay.capacity, demos)
+    model_stage = (
+        build_model_stage(cfg, demos, obs_shape, runtime) if use_exploration(cfg) else None
+    )
+    from latentnn.agent.sac import SACAgent, identity_reward
+
+    agent = SACAgent(
+        cfg.agent,
+        obs_shape,
+        action_dim,
+        cfg.env.crop_size,
+        value_bounds(cfg) if cfg.agent.value_clip else None,
+        runtime.device,
+        autocast_dtype=runtime.autocast_dtype,
+        channels_last=runtime.channels_last,
+        reward_hook=model_stage.reward if model_stage else identity_reward,
+    )
+    logger = Logger(run_dir, cfg.train.steps, progress=progress)
+    trainer = Trainer(cfg, env, agent, buffer, logger, run_dir, model_stage)
+    if state is not None:
+        try:
+            buffer.load(ckpt, state["replay"])
+        except (OSError, ValueError) as e:
+            raise LatentnnError(
+                f"checkpoint replay in {ckpt} does not fit this run ({e})"
+            ) from None
+        trainer.load_state_dict(state)
+        logger.truncate_after(trainer.counters.step)
+        logger.message(f"resumed {run_dir} at step {trainer.counters.step}")
+    logger.message(
+        f"latentnn: {cfg.env.task} {cfg.train.method} preset={cfg.preset} "
+        f"seed={seed} on {runtime.describe()}; {len(demos)} demos "
+        f"({buffer.num_demo_transitions} steps); replay "
+        f"{buffer.bytes_per_transition() / 1024:.1f} KiB/transition"
+    )
+    return trainer
+
+
+def load_run_config(run_dir: Path) -> Config:
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise LatentnnError(f"{run_dir} is not a run folder (no config.yaml)")
+    return from_dict(yaml.safe_load(path.read_text()))

@@ -1,0 +1,45 @@
+"""Device, threads and the CPU fast path (channels_last + bf16 autocast)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import torch
+
+from latentnn.config import TrainConfig
+from latentnn.errors import LatentnnError
+
+
+@dataclass
+class Runtime:
+    device: torch.device
+    autocast_dtype: torch.dtype | None
+    channels_last: bool
+
+    def describe(self) -> str:
+        amp = str(self.autocast_dtype).replace("torch.", "") if self.autocast_dtype else "fp32"
+        return f"{self.device.type} {amp}{' channels_last' if self.channels_last else ''}"
+
+
+def cpu_supports_bf16() -> bool:
+    """True where oneDNN has native bf16 kernels (AVX-512 BF16 / AMX)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def make_runtime(cfg: TrainConfig) -> Runtime:
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise LatentnnError(
+            "train.device=cuda but no CUDA device is visible; use --train.device cpu"
+        )
+    use_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
+    if use_cuda:
+        dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() and cfg.fast_cpu else None
+        return Runtime(torch.device("cuda"), dtype, cfg.fast_cpu)
+    torch.set_num_threads(cfg.num_threads or len(os.sched_getaffinity(0)))
+    # bf16 on a CPU without native support is emulated and slower than fp32
+    fast = cfg.fast_cpu and cpu_supports_bf16()
+    return Runtime(torch.device("cpu"), torch.bfloat16 if fast else None, fast)

@@ -1,0 +1,258 @@
+"""The training loop, evaluation and checkpoint/resume.
+
+``train`` is wired from objects passed in (env, agent, buffer, logger, and an
+optional latent-model stage), so tests drive the real loop with the fake env.
+The loop only talks to the agent through ``act`` and ``update``.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from latentnn.checkpoint import save_checkpoint
+from latentnn.config import Config, to_dict
+from latentnn.logger import Logger
+from latentnn.replay import ReplayBuffer
+
+EVAL_SEED_BASE = 1_000_000
+
+
+class Agent(Protocol):
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
+    def update(self, batch: Any, step: int) -> dict[str, float]: ...
+    def state_dict(self) -> dict: ...
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+class ModelStage(Protocol):
+    """Latent model + exploration reward: retrained on a schedule by the loop."""
+
+    def fit(self, buffer: ReplayBuffer, rng: np.random.Generator) -> dict[str, float]: ...
+    def state_dict(self) -> dict: ...
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+@dataclass
+class Counters:
+    step: int = 0
+    episode: int = 0
+    num_evals: int = 0
+    last_model_step: int = -1
+    elapsed: float = 0.0  # wall seconds over all sessions of the run
+    last_success_rate: float = float("nan")
+    history: dict[str, list] = field(default_factory=lambda: {"eval_step": [], "eval_success": []})
+
+
+class _StopFlag:
+    """Turns SIGINT/SIGTERM into a flag the loop checks between steps."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopFlag:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[s] = signal.signal(s, self._handle)
+            except ValueError:  # not the main thread: leave signals alone
+                pass
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.signum = signum
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def evaluate(
+    env, agent: Agent, num_episodes: int, seed: int, video_path: Path | None = None
+) -> dict[str, float]:
+    """Deterministic-action episodes; optional mp4 of the first (both cameras)."""
+    returns, successes, lengths, frames = [], [], [], []
+    for i in range(num_episodes):
+        obs, info = env.reset(seed=seed + i)
+        done, ret, n = False, 0.0, 0
+        if video_path is not None and i == 0:
+            frames.append(env.render())
+        while not done:
+            obs, r, term, trunc, info = env.step(agent.act(obs, deterministic=True))
+            ret, n, done = ret + r, n + 1, term or trunc
+            if video_path is not None and i == 0:
+                frames.append(env.render())
+        returns.append(ret)
+        successes.append(float(info["success"]))
+        lengths.append(n)
+    if frames:
+        write_video(video_path, frames)
+    return {
+        "eval/success_rate": float(np.mean(successes)),
+        "eval/return": float(np.mean(returns)),
+        "eval/episode_length": float(np.mean(lengths)),
+    }
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:
+    import imageio.v2 as imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # macro_block_size=1 keeps odd sizes like 64 x 128 without resizing
+    imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
+
+
+class Trainer:
+    def __init__(
+        self,
+        cfg: Config,
+        env,
+        agent: Agent,
+        buffer: ReplayBuffer,
+        logger: Logger,
+        run_dir: Path,
+        model_stage: ModelStage | None = None,
+    ) -> None:
+        self.cfg, self.env, self.agent, self.buffer = cfg, env, agent, buffer
+        self.logger, self.run_dir, self.model_stage = logger, Path(run_dir), model_stage
+        self.counters = Counters()
+        self.rng = np.random.default_rng(cfg.train.seed)
+        self._acc: dict[str, list[float]] = defaultdict(list)
+
+    # ---- checkpoint -------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "config": to_dict(self.cfg),
+            "counters": self.counters.__dict__.copy(),
+            "agent": self.agent.state_dict(),
+            "model": self.model_stage.state_dict() if self.model_stage else None,
+            "numpy_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.counters = Counters(**state["counters"])
+        self.agent.load_state_dict(state["agent"])
+        if self.model_stage is not None and state.get("model") is not None:
+            self.model_stage.load_state_dict(state["model"])
+        self.rng.bit_generator.state = state["numpy_rng"]
+        torch.set_rng_state(state["torch_rng"])
+
+    def checkpoint(self) -> None:
+        save_checkpoint(self.run_dir, self.state_dict(), self.buffer)
+
+    # ---- loop ---------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Train until ``train.steps`` env steps; returns a summary dict."""
+        cfg, c = self.cfg, self.counters
+        t_cfg = cfg.train
+        started = time.perf_counter() - c.elapsed
+        with _StopFlag() as stop:
+            self._maybe_fit_model()
+            obs = self._start_episode()
+            ep_return, ep_len = 0.0, 0
+            last_ckpt = c.step
+            tick_time, tick_step = time.perf_counter(), c.step
+            while c.step < t_cfg.steps and stop.signum is None:
+                t0 = time.perf_counter()
+                if c.step < t_cfg.num_seed_steps:
+                    action = self.rng.uniform(-1, 1, self.env.action_space.shape).astype(np.float32)
+                else:
+                    action = self.agent.act(obs)
+                next_obs, reward, term, trunc, info = self.env.step(action)
+                self.buffer.add(action, reward, next_obs, term)
+                c.step += 1
+                ep_return, ep_len, obs = ep_return + reward, ep_len + 1, next_obs
+                t1 = time.perf_counter()
+                self._acc["time/env_ms"].append(1000 * (t1 - t0))
+                if c.step > t_cfg.update_after:
+                    for _ in range(t_cfg.updates_per_step):
+                        batch = self.buffer.sample(
+                            cfg.replay.batch_size, cfg.replay.demo_fraction, self.rng
+                        )
+                        for k, v in self.agent.update(batch, c.step).items():
+                            self._acc[k if "/" in k else f"train/{k}"].append(v)
+                    self._acc["time/update_ms"].append(1000 * (time.perf_counter() - t1))
+                self._maybe_fit_model()
+                if term or trunc:
+                    c.episode += 1
+                    self._acc["train/episode_return"].append(ep_return)
+                    self._acc["train/episode_length"].append(ep_len)
+                    self._acc["train/success"].append(float(info["success"]))
+                    if c.episode % t_cfg.eval_every == 0:
+                        self._evaluate()
+                    if c.step - last_ckpt >= t_cfg.checkpoint_every:
+                        c.elapsed = time.perf_counter() - started
+                        self.checkpoint()
+                        last_ckpt = c.step
+                    obs, ep_return, ep_len = self._start_episode(), 0.0, 0
+                if c.step % t_cfg.log_every == 0:
+                    now = time.perf_counter()
+                    self._acc["time/steps_per_sec"].append((c.step - tick_step) / (now - tick_time))
+                    tick_time, tick_step = now, c.step
+                    self._flush()
+                self.logger.progress(
+                    c.step, ep=str(c.episode), success=f"{c.last_success_rate:.2f}"
+                )
+            c.elapsed = time.perf_counter() - started
+            self._flush()
+            self.checkpoint()
+            interrupted = stop.signum is not None
+        self.logger.close()
+        return {
+            "step": c.step,
+            "episode": c.episode,
+            "interrupted": interrupted,
+            "last_success_rate": c.last_success_rate,
+            "elapsed": c.elapsed,
+            "eval_step": list(c.history["eval_step"]),
+            "eval_success": list(c.history["eval_success"]),
+        }
+
+    def _start_episode(self) -> np.ndarray:
+        seed = self.cfg.train.seed * 100_003 + self.counters.episode
+        obs, _ = self.env.reset(seed=seed)
+        self.buffer.start_episode(obs)
+        return obs
+
+    def _maybe_fit_model(self) -> None:
+        c = self.counters
+        if self.model_stage is None:
+            return
+        due = c.last_model_step < 0 or c.step - c.last_model_step >= self.cfg.latent.model_every
+        if due:
+            metrics = self.model_stage.fit(self.buffer, self.rng)
+            c.last_model_step = c.step
+            self.logger.log(metrics, c.step)
+
+    def _evaluate(self) -> None:
+        c, t_cfg = self.counters, self.cfg.train
+        video = None
+        if t_cfg.video_every_evals and c.num_evals % t_cfg.video_every_evals == 0:
+            video = self.run_dir / "videos" / f"eval_{c.step:07d}.mp4"
+        seed = EVAL_SEED_BASE + 1000 * c.num_evals
+        metrics = evaluate(self.env, self.agent, t_cfg.num_eval_episodes, seed, video)
+        c.num_evals += 1
+        c.last_success_rate = metrics["eval/success_rate"]
+        c.history["eval_step"].append(c.step)
+        c.history["eval_success"].append(c.last_success_rate)
+        metrics["eval/episode"] = c.episode
+        self.logger.log(metrics, c.step)
+        self.logger.message(
+            f"step {c.step}: eval success {c.last_success_rate:.2f} "
+            f"return {metrics['eval/return']:.1f}"
+        )
+
+    def _flush(self) -> None:
+        if self._acc:
+            self.logger.log(
+                {k: float(np.mean(v)) for k, v in self._acc.items()}, self.counters.step
+            )
+            self._acc.clear()
