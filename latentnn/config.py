@@ -222,6 +222,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train.num_eval_episodes": 2,
         "train.checkpoint_every": 100,
         "train.log_every": 50,
+        # bf16 costs more than it saves on nets this small
+        "train.fast_cpu": False,
     },
 }
 
@@ -345,7 +347,7 @@ def to_dict(cfg: Config) -> dict[str, Any]:
 def from_dict(data: dict[str, Any]) -> Config:
     """Rebuild a saved config (``config.yaml``) without re-applying presets."""
     cfg = Config(preset=data.get("preset", "paper"))
-    for name, section in sections(cfg).items():
+    for name in sections(cfg):
         for key, value in (data.get(name) or {}).items():
             set_dotted(cfg, f"{name}.{key}", value)
     return cfg

@@ -91,6 +91,9 @@ def test_d4rl_mapping_and_paper_states():
     assert not pm.is_free(pm.d4rl_to_xy((1.8, 0.8)))
     assert not pm.is_free(pm.cell_to_xy(0, 2))
     assert not pm.is_free(pm.cell_to_xy(1, 1) + [0.0, 0.45])  # ball would touch row-0 wall
+    assert not pm.is_free((4.0, 0.0))  # outside the maze
+    free = [(i, j) for i in range(5) for j in range(5) if pm.is_free(pm.cell_to_xy(i, j))]
+    assert free == [(1, 1), (1, 2), (1, 3), (2, 3), (3, 1), (3, 2), (3, 3)]  # the U
 
 
 def test_place_sets_state_and_ball_pixels(env):

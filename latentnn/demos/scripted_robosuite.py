@@ -80,6 +80,9 @@ class ScriptedRobosuitePolicy:
 
     #: std of the Gaussian action noise on the 6 motion dims
     noise_std = 0.1
+    #: smaller noise where the motion must be precise (grasping, placing)
+    fine_noise_std = 0.03
+    fine_phases: tuple[str, ...] = ("descend", "close", "place", "release")
 
     def __init__(self, env: Any, rng: np.random.Generator) -> None:
         self.env = env
@@ -97,7 +100,8 @@ class ScriptedRobosuitePolicy:
         before = self.phase
         action = self._act(gt)
         self.phase_steps = self.phase_steps + 1 if self.phase == before else 0
-        action[:6] += self.rng.normal(0.0, self.noise_std, 6)
+        std = self.fine_noise_std if self.phase in self.fine_phases else self.noise_std
+        action[:6] += self.rng.normal(0.0, std, 6)
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
     # ---- to override ----------------------------------------------------
@@ -188,4 +192,95 @@ class LiftPolicy(_PickMixin, ScriptedRobosuitePolicy):
                 return action
             self.goto("lift")
         target = np.array([cube[0], cube[1], self.lift_height])
+        return self.command(gt, target, CLOSE, theta)
+
+
+class StackPolicy(_PickMixin, ScriptedRobosuitePolicy):
+    """Pick cube A (as in Lift), carry it over cube B on a cone, lower, release."""
+
+    first_phase = "reach"
+    #: half sizes of cube A and cube B (robosuite Stack), metres
+    half_a, half_b = 0.02, 0.025
+
+    def _act(self, gt: dict[str, np.ndarray]) -> np.ndarray:
+        cube_a, cube_b = gt["cubeA_pos"], gt["cubeB_pos"]
+        theta_a = nearest_equivalent(yaw_of(gt["cubeA_quat"]), closing_angle(gt), np.pi / 2)
+        if self.phase in ("reach", "descend", "close"):
+            action = self.pick_action(gt, cube_a, theta_a)
+            if action is not None:
+                return action
+            self.goto("carry")
+        # align A's faces with B's, so A sits flat on B
+        theta_b = nearest_equivalent(yaw_of(gt["cubeB_quat"]), closing_angle(gt), np.pi / 2)
+        held = cube_a - gt["eef_pos"]  # where the cube sits in the hand
+        place = cube_b + np.array([0.0, 0.0, self.half_a + self.half_b + 0.005])
+        err = place - cube_a
+        if self.phase == "carry":
+            if cube_a[2] < gt["eef_pos"][2] - 0.05 or gt["gripper_qpos"][0] < 0.005:
+                self.goto("reach")  # dropped it: pick again
+                return self.command(gt, gt["eef_pos"] + [0, 0, 0.03], OPEN)
+            hover = min(0.06, 0.01 + 1.5 * _horizontal(err))
+            target = place + np.array([0.0, 0.0, hover]) - held
+            if cube_a[2] < place[2] + 0.5 * hover:
+                # still low: rise first, so A does not sweep into B
+                target[:2] = gt["eef_pos"][:2] + 0.3 * (target[:2] - gt["eef_pos"][:2])
+            if _horizontal(err) < 0.012:
+                self.goto("place")
+            return self.command(gt, target, CLOSE, theta_b)
+        if self.phase == "place":
+            if _horizontal(err) > 0.02:
+                self.goto("carry")
+            elif err[2] > -0.008:
+                self.goto("release")
+            return self.command(gt, place - held, CLOSE, theta_b)
+        if self.phase == "release":
+            if self.phase_steps >= 6:
+                self.goto("reach")  # not stacked after releasing: start over
+            return self.command(gt, gt["eef_pos"], OPEN, theta_b)
+        raise AssertionError(f"unknown phase {self.phase}")
+
+
+class DoorPolicy(ScriptedRobosuitePolicy):
+    """Grasp the lever handle, turn it down past the latch, pull the door open.
+
+    The door turns about a vertical hinge; while pulling, the gripper follows
+    the handle's circle (tangent = hinge axis x (handle - hinge)).
+    """
+
+    first_phase = "reach"
+    fine_phases = ("descend", "close")
+    #: handle angle (rad) beyond which the latch clears the frame
+    unlatch_angle = 0.6
+    #: sign of the handle turn: +1 pushes the lever end down
+    turn_sign = 1.0
+    pull_sign = 1.0
+
+    def _act(self, gt: dict[str, np.ndarray]) -> np.ndarray:
+        handle = gt["handle_pos"]
+        axis = gt["latch_axis"]
+        theta = nearest_equivalent(float(np.arctan2(axis[1], axis[0])), closing_angle(gt), np.pi)
+        err = handle - gt["eef_pos"]
+        if self.phase == "reach":
+            hover = min(0.08, 0.02 + 2.5 * _horizontal(err))
+            if _horizontal(err) < 0.015:
+                self.goto("descend")
+            return self.command(gt, handle + np.array([0, 0, hover]), OPEN, theta)
+        if self.phase == "descend":
+            if abs(err[2]) < 0.01 and _horizontal(err) < 0.012:
+                self.goto("close")
+            return self.command(gt, handle, OPEN, theta)
+        if self.phase == "close":
+            if self.phase_steps >= 5:
+                self.goto("turn")
+            return self.command(gt, handle, CLOSE, theta)
+        if self.phase == "turn":
+            if self.turn_sign * gt["handle_qpos"][0] > self.unlatch_angle:
+                self.goto("pull")
+            target = gt["eef_pos"] + np.array([0.0, 0.0, -0.04 * self.turn_sign])
+            return self.command(gt, target, CLOSE, theta)
+        # pull: along the handle's circle about the hinge, keeping the handle turned
+        radius = handle - gt["hinge_pos"]
+        tangent = np.cross([0.0, 0.0, 1.0], radius)
+        tangent = self.pull_sign * tangent / np.linalg.norm(tangent)
+        target = gt["eef_pos"] + 0.04 * tangent + np.array([0.0, 0.0, -0.01 * self.turn_sign])
         return self.command(gt, target, CLOSE, theta)

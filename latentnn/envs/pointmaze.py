@@ -124,6 +124,8 @@ def xy_to_cell(xy) -> tuple[int, int]:
 def is_free(xy, radius: float = BALL_RADIUS) -> bool:
     """True if a ball of ``radius`` at world ``xy`` overlaps no wall and is inside the maze."""
     xy = np.asarray(xy, dtype=np.float64)
+    if np.any(np.abs(xy) >= len(U_MAZE) / 2):  # outside the outer wall ring
+        return False
     for i, row in enumerate(U_MAZE):
         for j, cell in enumerate(row):
             if cell != 1:

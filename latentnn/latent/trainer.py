@@ -51,7 +51,9 @@ class ModelTrainer:
             self.model.set_channels_last(True)
         self.cfg = cfg
         self.autocast_dtype = autocast_dtype
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        # fused Adam: one kernel for all parameters instead of a loop of small ops
+        fused = self.device.type in ("cpu", "cuda")
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, fused=fused)
         self.total_updates = 0
         self.last_stop_reason = ""
 
@@ -136,7 +138,7 @@ class ModelTrainer:
             updates += 1
             if updates % cfg.eval_every == 0 or updates == cfg.max_updates:
                 val_loss = self.evaluate(buffer, val_slots)
-                if val_loss < best - cfg.min_improvement * abs(best):
+                if not math.isfinite(best) or val_loss < best - cfg.min_improvement * abs(best):
                     best, misses = val_loss, 0
                 else:
                     misses += 1

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Set up, then run the default test suite (slow and GPU tests deselected).
+# Extra arguments go to pytest. pytest's "no tests ran" (exit 5) is a failure.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh || exit 1
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+.venv/bin/python -m pytest -q "$@"
+rc=$?
+if [ $rc -eq 5 ]; then
+  echo "test: pytest collected no tests; failing" >&2
+  exit 1
+fi
+exit $rc

@@ -1,0 +1,42 @@
+"""Shared builders for tests: a debug-sized agent and a buffer of fake-env data."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from latentnn.agent.sac import SACAgent
+from latentnn.config import make_config, value_bounds
+from latentnn.demos.collect import collect_demos
+from latentnn.envs import make_env
+from latentnn.replay import ReplayBuffer
+
+
+def debug_config(**overrides):
+    return make_config("debug", {"env.task": "fake", "train.method": "rad+is+vc", **overrides})
+
+
+def make_agent(cfg, autocast_dtype=None, channels_last=False, seed=0, **kw) -> SACAgent:
+    torch.manual_seed(seed)
+    s = cfg.env.image_size
+    return SACAgent(cfg.agent, (6, s, s), 7, cfg.env.crop_size,
+                    value_bounds(cfg) if cfg.agent.value_clip else None, torch.device("cpu"),
+                    autocast_dtype=autocast_dtype, channels_last=channels_last, **kw)
+
+
+def fake_buffer(cfg, num_steps: int = 200, num_demos: int = 3, seed: int = 0) -> ReplayBuffer:
+    """Demos from the scripted fake policy plus random-action experience."""
+    demos, _ = collect_demos("fake", num_demos, image_size=cfg.env.image_size, seed=seed)
+    env = make_env("fake", image_size=cfg.env.image_size, seed=seed)
+    buf = ReplayBuffer(env.observation_space.shape, 7, cfg.replay.capacity, demos)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    buf.start_episode(obs)
+    for _ in range(num_steps):
+        a = rng.uniform(-1, 1, 7).astype(np.float32)
+        obs, r, term, trunc, _ = env.step(a)
+        buf.add(a, r, obs, term)
+        if term or trunc:
+            obs, _ = env.reset()
+            buf.start_episode(obs)
+    return buf

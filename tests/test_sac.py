@@ -1,0 +1,107 @@
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from latentnn.agent.augment import center_crop, random_crop
+from tests.helpers import debug_config, fake_buffer, make_agent
+
+
+def params(module):
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def test_random_crop_is_a_window_of_the_input():
+    x = torch.arange(2 * 3 * 10 * 10).reshape(2, 3, 10, 10)
+    out = random_crop(x, 6, torch.Generator().manual_seed(1))
+    assert out.shape == (2, 3, 6, 6)
+    for i in range(2):
+        top, left = divmod(int(out[i, 0, 0, 0] - x[i, 0, 0, 0]), 10)
+        assert torch.equal(out[i], x[i, :, top : top + 6, left : left + 6])
+    assert torch.equal(center_crop(x, 6), x[..., 2:8, 2:8])
+
+
+def test_td_targets_within_clip_bounds(rng):
+    cfg = debug_config(**{"train.method": "rad+is+vc"})
+    agent = make_agent(cfg)
+    lo, hi = agent.value_bounds
+    assert (lo, hi) == pytest.approx((-100.0, 100.0))
+    # make the target critic wildly optimistic and pessimistic
+    for bias in (1e4, -1e4):
+        for head in (agent.critic_target.q1, agent.critic_target.q2):
+            head[-1].bias.data.fill_(bias)
+        feat = torch.randn(64, cfg.agent.feature_dim)
+        reward = torch.from_numpy(rng.choice([-1.0, 100.0], 64).astype(np.float32))
+        term = (reward > 0).float()
+        target = agent.td_target(reward, term, feat)
+        assert target.min() >= lo and target.max() <= hi
+        # terminal transitions do not bootstrap
+        assert torch.allclose(target[term.bool()], reward[term.bool()])
+    # without value clipping (rad / rad+is) the same targets leave the range
+    unclipped = make_agent(debug_config(**{"train.method": "rad+is"}))
+    assert unclipped.value_bounds is None
+
+
+def test_one_update_changes_nets_and_moves_targets_by_tau(rng):
+    cfg = debug_config()
+    agent = make_agent(cfg)
+    buf = fake_buffer(cfg)
+    before = {n: params(getattr(agent, n)) for n in ("encoder", "actor", "critic")}
+    target_before = params(agent.critic_target)
+    metrics = agent.update(buf.sample(16, 0.15, rng), step=1)
+    for name, old in before.items():
+        new = params(getattr(agent, name))
+        assert any(not torch.equal(a, b) for a, b in zip(old, new)), f"{name} did not change"
+    tau = cfg.agent.critic_tau
+    for tb, ta, p in zip(target_before, params(agent.critic_target), params(agent.critic)):
+        assert torch.allclose(ta, tb + tau * (p - tb), atol=1e-6)
+    assert {"critic_loss", "actor_loss", "alpha", "entropy"} <= set(metrics)
+
+
+def test_actor_loss_does_not_train_encoder(rng):
+    cfg = debug_config()
+    agent = make_agent(cfg)
+    feat = agent.encoder(torch.zeros(4, 6, cfg.env.crop_size, cfg.env.crop_size, dtype=torch.uint8))
+    agent.encoder.zero_grad()
+    agent._update_actor(feat.detach())
+    assert all(p.grad is None for p in agent.encoder.parameters())
+
+
+def test_same_seed_same_parameters(rng):
+    cfg = debug_config()
+    buf = fake_buffer(cfg)
+    results = []
+    for _ in range(2):
+        agent = make_agent(cfg, seed=3)
+        torch.manual_seed(3)
+        r = np.random.default_rng(5)
+        for i in range(5):
+            agent.update(buf.sample(16, 0.15, r), i)
+        results.append(params(agent.actor) + params(agent.critic) + params(agent.encoder))
+    assert all(torch.equal(a, b) for a, b in zip(*results))
+
+
+def test_fast_path_losses_match_fp32(rng):
+    cfg = debug_config(**{"replay.batch_size": 64})
+    buf = fake_buffer(cfg)
+    batch = buf.sample(64, 0.15, rng)
+    ref = make_agent(cfg, seed=1)
+    fast = make_agent(cfg, seed=1, autocast_dtype=torch.bfloat16, channels_last=True)
+    fast.encoder.load_state_dict(ref.encoder.state_dict())
+    losses = []
+    for agent in (ref, fast):
+        torch.manual_seed(0)  # same crops, same policy noise
+        losses.append(copy.deepcopy(agent).update(batch, 0))
+    for key in ("critic_loss", "actor_loss", "q_mean"):
+        a, b = losses[0][key], losses[1][key]
+        assert abs(a - b) <= 0.05 * abs(a) + 0.05, (key, a, b)
+
+
+def test_act_is_bounded_and_deterministic_when_asked():
+    cfg = debug_config()
+    agent = make_agent(cfg)
+    obs = np.random.default_rng(0).integers(0, 255, (6, 32, 32), dtype=np.uint8)
+    a1, a2 = agent.act(obs, deterministic=True), agent.act(obs, deterministic=True)
+    assert a1.shape == (7,) and np.all(np.abs(a1) <= 1) and np.array_equal(a1, a2)
+    assert not np.array_equal(agent.act(obs), agent.act(obs))

@@ -1,0 +1,118 @@
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from latentnn.checkpoint import find_checkpoint, load_state
+from latentnn.demos.collect import collect_demos
+from latentnn.demos.io import save_demos
+from latentnn.errors import LatentnnError
+from latentnn.run import build_trainer
+from tests.helpers import debug_config
+
+CLI = [sys.executable, "-m", "latentnn.cli"]
+
+
+@pytest.fixture(scope="module")
+def fake_demos(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("demos") / "fake.hdf5"
+    episodes, _ = collect_demos("fake", 5, image_size=32, seed=0)
+    save_demos(path, episodes, task="fake", image_size=32, camera_names=("top", "local"))
+    return path
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_loop_reaches_success_on_fake_env(tmp_path, fake_demos):
+    cfg = debug_config(**{"train.method": "rad+is+vc", "train.steps": 400})
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    summary = trainer.run()
+    assert summary["step"] == 400
+    assert max(summary["eval_success"]) >= 0.5  # the fake task is learnable in 400 steps
+    evals = read_csv(tmp_path / "run" / "eval.csv")
+    assert [float(r["eval/success_rate"]) for r in evals] == summary["eval_success"]
+    assert (tmp_path / "run" / "config.yaml").exists()
+    assert any((tmp_path / "run" / "tb").iterdir())
+
+
+def test_resume_continues_counters_and_buffer(tmp_path, fake_demos):
+    run = tmp_path / "run"
+    cfg = debug_config(**{"train.steps": 150})
+    first = build_trainer(cfg, fake_demos, run, progress=False)
+    first.run()
+    saved = load_state(find_checkpoint(run))
+    # a second start without --resume refuses, loses nothing
+    with pytest.raises(LatentnnError, match="--resume"):
+        build_trainer(cfg, fake_demos, run, progress=False)
+    cfg2 = debug_config(**{"train.steps": 300})
+    second = build_trainer(cfg2, fake_demos, run, resume=True, progress=False)
+    assert second.counters.step == saved["counters"]["step"] == 150
+    assert second.counters.episode == first.counters.episode
+    assert second.agent.num_updates == first.agent.num_updates
+    n = second.buffer.num_demo_slots + second.buffer._filled
+    assert np.array_equal(second.buffer.frames[:n], first.buffer.frames[:n])
+    assert np.array_equal(second.buffer.valid, first.buffer.valid)
+    for a, b in zip(second.agent.critic.parameters(), first.agent.critic.parameters()):
+        assert np.array_equal(a.detach().numpy(), b.detach().numpy())
+    second.run()
+    assert second.counters.step == 300
+    steps = [int(r["step"]) for r in read_csv(run / "train.csv")]
+    assert steps == sorted(set(steps))  # no duplicated rows after the resume
+
+
+def test_incompatible_checkpoint_refused(tmp_path, fake_demos):
+    run = tmp_path / "run"
+    build_trainer(debug_config(**{"train.steps": 30}), fake_demos, run, progress=False).run()
+    other = debug_config(**{"train.steps": 60, "agent.hidden_dim": 64})
+    with pytest.raises(LatentnnError, match="agent.hidden_dim"):
+        build_trainer(other, fake_demos, run, resume=True, progress=False)
+
+
+def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
+    run = tmp_path / "cli-run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    args = [*CLI, "train", "--preset", "debug", "--task", "fake", "--method", "rad+is+vc",
+            "--demos", str(fake_demos), "--steps", "250", "--run-dir", str(run), "--no-progress"]
+    done = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "eval success" in done.stderr + done.stdout
+    assert find_checkpoint(run) is not None
+    assert int(read_csv(run / "train.csv")[-1]["step"]) == 250
+    assert len(read_csv(run / "eval.csv")) >= 1
+
+    # a longer run stopped by SIGTERM checkpoints where it was and resumes from there
+    proc = subprocess.Popen([*args[:-5], "--steps", "100000", "--run-dir", str(run), "--resume",
+                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    time.sleep(8)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    step = load_state(find_checkpoint(run))["counters"]["step"]
+    assert step > 250
+    assert f"{step} env steps" in out
+
+
+def test_cli_bad_input_one_line(tmp_path):
+    bad = tmp_path / "bad.hdf5"
+    bad.write_bytes(b"not an hdf5 file")
+    for argv in (
+        ["train", "--task", "nope", "--run-dir", str(tmp_path / "a")],
+        ["train", "--task", "fake", "--preset", "debug", "--demos", str(bad),
+         "--run-dir", str(tmp_path / "b")],
+        ["collect", "--task", "fake", "--num-demos", "1", "--out", str(tmp_path / "c.hdf5"),
+         "--image-size", "30"],
+    ):
+        res = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("latentnn: error:"), res.stderr
