@@ -121,6 +121,82 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import shlex
+
+    from latentnn.experiments import sweep
+
+    if args.threads_per_run < 1:
+        raise LatentnnError(f"--threads-per-run must be >= 1, got {args.threads_per_run}")
+    if args.workers is not None and args.workers < 1:
+        raise LatentnnError(f"--workers must be >= 1, got {args.workers}")
+    if args.num_demos is not None and args.num_demos < 1:
+        raise LatentnnError(f"--num-demos must be >= 1, got {args.num_demos}")
+    out = Path(args.out)
+    tasks = sweep.parse_list(args.tasks, "tasks")
+    methods = sweep.parse_list(args.methods, "methods")
+    seeds = sweep.parse_seeds(args.seeds)
+    overrides = _overrides(args)
+    specs = sweep.expand_grid(
+        tasks,
+        methods,
+        seeds,
+        out,
+        preset=args.preset,
+        budget=args.budget,
+        overrides=overrides,
+        demos_dir=Path(args.demos_dir),
+        threads=args.threads_per_run,
+    )
+    command = shlex.join(["latentnn", *getattr(args, "argv", [])])
+    sweep.write_sweep_yaml(
+        out,
+        specs,
+        command,
+        tasks=tasks,
+        methods=methods,
+        seeds=seeds,
+        preset=args.preset,
+        budget=specs[0].budget,
+        overrides=overrides,
+        demos_dir=args.demos_dir,
+        num_demos=args.num_demos,
+        workers=args.workers,
+        threads_per_run=args.threads_per_run,
+        ray_address=args.ray_address,
+    )
+    sweep.prepare_demos(specs, args.num_demos)
+    rows = sweep.run_sweep(
+        specs, workers=args.workers, ray_address=args.ray_address, gpus_per_run=args.gpus_per_run
+    )
+    print(sweep.format_table(rows))
+    bad = [r for r in rows if r["status"] in ("crashed", "interrupted")]
+    for r in rows:
+        if r["status"] == "crashed":
+            run_dir = sweep.run_dir_for(out, r["task"], r["method"], r["seed"])
+            print(f"crashed: {run_dir}: {r['error'] or 'see error.txt'} ({run_dir / 'error.txt'})")
+    return 1 if bad else 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from latentnn.experiments.plots import plot_runs
+
+    out = Path(args.out) if args.out else Path(args.runs) / "plots"
+    written = plot_runs(Path(args.runs), out)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from latentnn.experiments.report import write_report
+
+    out = Path(args.out) if args.out else Path(args.runs) / "report"
+    path = write_report(Path(args.runs), out, num_bootstrap=args.bootstrap, seed=args.seed)
+    print(f"wrote {path} (and its CSVs in {out})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="latentnn",
@@ -154,12 +230,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--video", help="write an mp4 of the first episode here")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser(
+        "sweep",
+        help="run a task x method x seed grid (resumable; local workers or Ray)",
+        description="Run every (task, method, seed) of the grid into <out>/<task>/<method>/"
+        "seed<k>/. Re-running the same command skips finished runs, resumes unfinished "
+        "ones and retries crashed ones. Extra --section.field flags go to every run.",
+    )
+    p.add_argument("--tasks", required=True, help="comma-separated, e.g. lift,pointmaze")
+    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated")
+    p.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,2,5")
+    p.add_argument("--preset", default="cpu", choices=list(PRESETS))
+    p.add_argument("--budget", type=int, help="env steps per run (default: the preset's)")
+    p.add_argument("--out", required=True, help="sweep folder")
+    p.add_argument("--demos-dir", default="demos", help="holds (or gets) <task>.hdf5")
+    p.add_argument(
+        "--num-demos", type=int, help="demos to collect when a file is missing (default: paper's)"
+    )
+    p.add_argument("--workers", type=int, help="local worker processes (default: cores // T)")
+    p.add_argument(
+        "--threads-per-run", type=int, default=1, help="torch threads per run, T (default 1)"
+    )
+    p.add_argument("--ray-address", help="run on Ray: auto, local, or a cluster address")
+    p.add_argument("--gpus-per-run", type=float, default=0.0, help="Ray num_gpus per run")
+    _add_config_flags(p)
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("plot", help="success rate vs env steps per task (PNG + CSV)")
+    p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
+    p.add_argument("--out", help="default: <runs>/plots")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("report", help="markdown report with IQM, CIs and efficiency table")
+    p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
+    p.add_argument("--out", help="default: <runs>/report")
+    p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.set_defaults(func=cmd_report)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return args.func(args)
     except LatentnnError as e:

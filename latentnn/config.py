@@ -106,8 +106,8 @@ class LatentConfig:
     next_recon_weight: float = 1.0
     """Weight of recon(o' | z'_hat); 0 together with dynamics_weight 0 gives a plain VAE."""
     decoder_std: float = 1.0
-    """Fixed std of the Gaussian decoder p(o|z) on pixels scaled to [0, 1] (1 = unit
-    variance); the NLL is sum((x_hat - x)^2) / (2 std^2) per image."""
+    """Std of the Gaussian decoder p(o|z) on pixels scaled to [0, 1] (1 = unit variance);
+    the NLL is sum((x_hat - x)^2) / (2 std^2) per image. <= 0: one learned std."""
     model_every: int = 5000
     """Retrain the model every this many env steps (paper: 5000 sim, 300 real robot)."""
     max_updates: int = 3000

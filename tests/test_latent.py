@@ -494,3 +494,60 @@ def test_fingerprint_detects_one_bit_and_ignores_batching():
     flipped[4, 5, 7, 7] ^= 1
     changed = fp(flipped) != full
     assert changed.tolist() == [i == 4 for i in range(10)]
+
+
+# ---- PointMaze distance table (on a stand-in for PointMazeEnv) ------------------------
+class FakeMaze(FakeImageEnv):
+    """FakeImageEnv with PointMazeEnv's ``place(d4rl_xy)``: D4RL (p, q) -> the unit
+    square as (q - 1.8, 1.8 - p) / 2, the same rotation PointMazeEnv uses."""
+
+    def place(self, d4rl_xy):
+        p, q = d4rl_xy
+        self.pos = np.array([(q - 1.8) / 2, (1.8 - p) / 2])
+        return self._observe()
+
+
+def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
+    import csv
+
+    from latentnn.experiments import distance_table as dt
+
+    monkeypatch.setattr(dt, "make_policy", lambda env, rng: FakeGoalPolicy(rng))
+    monkeypatch.setattr(dt, "random_reset_options", lambda env, rng: {})
+    out = tmp_path / "table.csv"
+    rows = dt.distance_table(
+        seeds=2,
+        image_size=32,
+        out_csv=out,
+        preset="debug",
+        max_updates=20,
+        num_random=3,
+        random_len=8,
+        num_scripted=2,
+        make_env_fn=lambda size, seed: FakeMaze(image_size=size, seed=seed),
+        # a tiny, briefly trained unit-variance model can collapse to one latent
+        overrides={"latent.decoder_std": 0.1},
+        log=None,
+    )
+    by = {r["metric"]: r for r in rows}
+    assert list(by) == ["ground_truth", "pixel", "vae", "adm"]
+    assert by["ground_truth"]["d_ab"] == pytest.approx(0.5)
+    assert by["ground_truth"]["d_ac"] == pytest.approx(2.0)
+    assert by["ground_truth"]["ratio"] == pytest.approx(0.25)
+    assert by["ground_truth"]["ratio_std"] == pytest.approx(0.0)
+    env = FakeMaze(image_size=32)
+    obs = {
+        k: dt.blank_second_camera(env.place(xy)).astype(np.float64) / 255
+        for k, xy in dt.STATES.items()
+    }
+    pix_ab = np.linalg.norm(obs["a"] - obs["b"])
+    pix_ac = np.linalg.norm(obs["a"] - obs["c"])
+    assert by["pixel"]["d_ab"] == pytest.approx(pix_ab)
+    assert by["pixel"]["ratio"] == pytest.approx(pix_ab / pix_ac)
+    for m in ("vae", "adm"):
+        assert by[m]["d_ac"] > 0 and np.isfinite(by[m]["ratio"])
+        assert by[m]["paper_ratio"] == dt.PAPER_RATIOS[m]
+    with open(out) as f:
+        read = list(csv.DictReader(f))
+    assert tuple(read[0]) == dt.COLUMNS
+    assert float(read[0]["ratio"]) == pytest.approx(0.25)

@@ -89,11 +89,24 @@ def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
     assert int(read_csv(run / "train.csv")[-1]["step"]) == 250
     assert len(read_csv(run / "eval.csv")) >= 1
 
+    video = tmp_path / "eval.mp4"
+    res = subprocess.run([*CLI, "eval", "--run-dir", str(run), "--episodes", "2", "--video",
+                          str(video)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "success rate" in res.stdout
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(video)
+    assert frames[0].shape == (32, 64, 3)  # both 32 px cameras side by side
+    assert len(frames) >= 2
+
     # a longer run stopped by SIGTERM checkpoints where it was and resumes from there
     proc = subprocess.Popen([*args[:-5], "--steps", "100000", "--run-dir", str(run), "--resume",
                              "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
-    time.sleep(8)
+    deadline = time.time() + 180
+    while time.time() < deadline and int(read_csv(run / "train.csv")[-1]["step"]) <= 300:
+        time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

@@ -58,21 +58,20 @@ def top_down(theta: float) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z], axis=1)
 
 
-def closing_angle(gt: dict[str, np.ndarray]) -> float:
-    """World yaw of the gripper's finger-closing axis."""
-    r = quat_to_mat(gt["eef_quat"])
+def yaw_of(quat_xyzw: np.ndarray) -> float:
+    """Yaw of a body's x axis about world z."""
+    r = quat_to_mat(quat_xyzw)
     return float(np.arctan2(r[1, 0], r[0, 0]))
+
+
+def closing_angle(gt: dict[str, np.ndarray]) -> float:
+    """World yaw of the gripper's finger-closing axis (the eef site's x axis)."""
+    return yaw_of(gt["eef_quat"])
 
 
 def nearest_equivalent(target: float, current: float, period: float) -> float:
     """The angle ``target + k * period`` closest to ``current``."""
     return current + (target - current + period / 2) % period - period / 2
-
-
-def yaw_of(quat_xyzw: np.ndarray) -> float:
-    """Yaw of a body's x axis about world z."""
-    r = quat_to_mat(quat_xyzw)
-    return float(np.arctan2(r[1, 0], r[0, 0]))
 
 
 class ScriptedRobosuitePolicy:
@@ -138,6 +137,11 @@ class ScriptedRobosuitePolicy:
 
 def _horizontal(v: np.ndarray) -> float:
     return float(np.linalg.norm(v[:2]))
+
+
+def _width(gt: dict[str, np.ndarray]) -> float:
+    """Distance between the two finger joints' positions (0 closed, ~0.08 open)."""
+    return float(gt["gripper_qpos"][0] - gt["gripper_qpos"][1])
 
 
 class _PickMixin:
@@ -234,53 +238,154 @@ class StackPolicy(_PickMixin, ScriptedRobosuitePolicy):
                 self.goto("release")
             return self.command(gt, place - held, CLOSE, theta_b)
         if self.phase == "release":
-            if self.phase_steps >= 6:
+            if self.phase_steps >= 12:
                 self.goto("reach")  # not stacked after releasing: start over
             return self.command(gt, gt["eef_pos"], OPEN, theta_b)
         raise AssertionError(f"unknown phase {self.phase}")
 
 
-class DoorPolicy(ScriptedRobosuitePolicy):
-    """Grasp the lever handle, turn it down past the latch, pull the door open.
+def axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix of ``angle`` about unit vector ``axis`` (Rodrigues)."""
+    x, y, z = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
 
-    The door turns about a vertical hinge; while pulling, the gripper follows
-    the handle's circle (tangent = hinge axis x (handle - hinge)).
+
+class DoorPolicy(ScriptedRobosuitePolicy):
+    """Grasp the lever handle, turn it past the latch, pull the door open.
+
+    A plain top-down grasp is impossible: the Panda hand is ~21 cm long along
+    its finger axis and the lever sits only ~8 cm in front of the door panel.
+    So the gripper tilts by ``tilt`` about the lever, hand leaning away from
+    the door, fingers pinching across the lever. Turning the handle (the
+    latch clears the frame only past ~1.2 rad) rotates the gripper with the
+    lever about the latch axis while the grasp point follows the lever's
+    circle; then the gripper pulls along the handle's circle about the hinge.
     """
 
     first_phase = "reach"
-    fine_phases = ("descend", "close")
-    #: handle angle (rad) beyond which the latch clears the frame
-    unlatch_angle = 0.6
-    #: sign of the handle turn: +1 pushes the lever end down
-    turn_sign = 1.0
-    pull_sign = 1.0
+    fine_phases = ("approach", "close", "turn")
+    #: handle angle (rad) the turn aims for; the latch clears beyond ~1.2
+    turn_angle = 1.35
+    #: tilt of the gripper away from the door, radians
+    tilt = 0.7
+    #: stand-off above/in front of the lever before closing in, metres
+    standoff = 0.08
+
+    def _grasp_frame(self, gt: dict[str, np.ndarray], handle_angle: float) -> np.ndarray:
+        """Gripper orientation grasping the lever when it is turned by ``handle_angle``."""
+        n = gt["latch_axis"] / np.linalg.norm(gt["latch_axis"])
+        # lever direction at angle 0: from the latch axis to the handle, horizontal
+        lever = gt["handle_pos"] - gt["latch_pos"]
+        turn_back = axis_rotation(n, -float(gt["handle_qpos"][0]))
+        lever0 = turn_back @ lever
+        lever0 -= n * (lever0 @ n)
+        lever0 /= np.linalg.norm(lever0)
+        approach0 = -np.cos(self.tilt) * np.array([0.0, 0.0, 1.0]) + np.sin(self.tilt) * n
+        closing0 = np.cross(lever0, approach0)
+        turn = axis_rotation(n, handle_angle)
+        a, c = turn @ approach0, turn @ closing0
+        if c @ quat_to_mat(gt["eef_quat"])[:, 0] < 0:
+            c = -c  # the two fingers are interchangeable: take the nearer one
+        return np.stack([c, np.cross(a, c), a], axis=1)
+
+    def _command(self, gt, target, gripper, handle_angle: float) -> np.ndarray:
+        action = self.command(gt, target, gripper)
+        r_err = rotation_error(self._grasp_frame(gt, handle_angle), quat_to_mat(gt["eef_quat"]))
+        action[3:6] = np.clip(r_err * ROT_GAIN, -1.0, 1.0)
+        return action
 
     def _act(self, gt: dict[str, np.ndarray]) -> np.ndarray:
-        handle = gt["handle_pos"]
-        axis = gt["latch_axis"]
-        theta = nearest_equivalent(float(np.arctan2(axis[1], axis[0])), closing_angle(gt), np.pi)
+        handle, latch = gt["handle_pos"], gt["latch_pos"]
+        n = gt["latch_axis"] / np.linalg.norm(gt["latch_axis"])
+        angle = float(gt["handle_qpos"][0])
         err = handle - gt["eef_pos"]
         if self.phase == "reach":
-            hover = min(0.08, 0.02 + 2.5 * _horizontal(err))
-            if _horizontal(err) < 0.015:
-                self.goto("descend")
-            return self.command(gt, handle + np.array([0, 0, hover]), OPEN, theta)
-        if self.phase == "descend":
-            if abs(err[2]) < 0.01 and _horizontal(err) < 0.012:
+            # come in along the gripper's approach axis
+            # stop above the lever along the approach axis, a little higher
+            # still: the door-side finger hangs ~3 cm below the grasp point
+            approach = self._grasp_frame(gt, angle)[:, 2]
+            target = handle - self.standoff * approach + np.array([0.0, 0.0, 0.02])
+            r_err = rotation_error(self._grasp_frame(gt, angle), quat_to_mat(gt["eef_quat"]))
+            if np.linalg.norm(target - gt["eef_pos"]) < 0.02 and np.linalg.norm(r_err) < 0.2:
+                self.goto("approach")
+            return self._command(gt, target, OPEN, angle)
+        if self.phase == "approach":
+            if np.linalg.norm(err) < 0.012:
                 self.goto("close")
-            return self.command(gt, handle, OPEN, theta)
+            return self._command(gt, handle, OPEN, angle)
         if self.phase == "close":
             if self.phase_steps >= 5:
                 self.goto("turn")
-            return self.command(gt, handle, CLOSE, theta)
+            return self._command(gt, handle, CLOSE, angle)
         if self.phase == "turn":
-            if self.turn_sign * gt["handle_qpos"][0] > self.unlatch_angle:
+            if angle > self.turn_angle - 0.05:
                 self.goto("pull")
-            target = gt["eef_pos"] + np.array([0.0, 0.0, -0.04 * self.turn_sign])
-            return self.command(gt, target, CLOSE, theta)
-        # pull: along the handle's circle about the hinge, keeping the handle turned
+            goal = min(angle + 0.4, self.turn_angle)
+            # the grasp point follows the lever's circle about the latch axis
+            ahead = latch + axis_rotation(n, goal - angle) @ (handle - latch)
+            return self._command(gt, gt["eef_pos"] + ahead - handle, CLOSE, goal)
+        # pull: along the handle's circle about the vertical hinge, lever held turned
         radius = handle - gt["hinge_pos"]
         tangent = np.cross([0.0, 0.0, 1.0], radius)
-        tangent = self.pull_sign * tangent / np.linalg.norm(tangent)
-        target = gt["eef_pos"] + 0.04 * tangent + np.array([0.0, 0.0, -0.01 * self.turn_sign])
-        return self.command(gt, target, CLOSE, theta)
+        tangent /= np.linalg.norm(tangent)
+        hold = latch + axis_rotation(n, self.turn_angle - angle) @ (handle - latch) - handle
+        return self._command(gt, gt["eef_pos"] + 0.04 * tangent + hold, CLOSE, self.turn_angle)
+
+
+class MoveCanPolicy(_PickMixin, ScriptedRobosuitePolicy):
+    """Pick the can top-down, lift it over the bin walls, lower it into its
+    target quadrant, release and move up (success needs the hand away)."""
+
+    first_phase = "reach"
+    fine_phases = ("descend", "close", "lower", "release")
+    #: can body origin above its bottom, metres (robosuite CanObject)
+    can_bottom = 0.06
+    #: height of the bins' walls above the bin origin, metres
+    wall_height = 0.1
+
+    def _reset(self, gt: dict[str, np.ndarray]) -> None:
+        low, high = gt["target_low"], gt["target_high"]
+        # aim at the part of the quadrant nearest the robot base (shorter
+        # reach), 5-7 cm in from the dividers so the can clears them
+        self.drop_xy = np.array(
+            [low[0] + self.rng.uniform(0.05, 0.07), low[1] + self.rng.uniform(0.06, 0.08)]
+        )
+        self.drop_xy = np.minimum(self.drop_xy, high[:2] - 0.05)
+        self.carry_z = low[2] + self.wall_height + self.can_bottom + 0.06
+
+    def _act(self, gt: dict[str, np.ndarray]) -> np.ndarray:
+        can = gt["can_pos"]
+        theta = closing_angle(gt)  # a cylinder: any yaw will do
+        if self.phase in ("reach", "descend", "close"):
+            action = self.pick_action(gt, can, theta)
+            if action is not None:
+                return action
+            self.goto("carry")
+        held = can - gt["eef_pos"]
+        floor_z = gt["target_low"][2]
+        if self.phase == "carry":
+            if can[2] < gt["eef_pos"][2] - 0.06 and can[2] < floor_z + 0.1:
+                self.goto("reach")  # dropped it: pick again
+                return self.command(gt, gt["eef_pos"] + [0, 0, 0.03], OPEN, theta)
+            goal = np.array([self.drop_xy[0], self.drop_xy[1], self.carry_z])
+            target = goal - held
+            if can[2] < self.carry_z - 0.04:
+                # rise over the walls before moving sideways
+                target[:2] = gt["eef_pos"][:2] + 0.2 * (target[:2] - gt["eef_pos"][:2])
+            if _horizontal(goal - can) < 0.02:
+                self.goto("lower")
+            return self.command(gt, target, CLOSE, theta)
+        if self.phase == "lower":
+            goal = np.array([self.drop_xy[0], self.drop_xy[1], floor_z + self.can_bottom + 0.01])
+            if can[2] - goal[2] < 0.008:
+                self.goto("release")
+                self.release_width = _width(gt)
+            return self.command(gt, goal - held, CLOSE, theta)
+        if self.phase == "release":
+            # the gripper command ramps, so opening starts a few steps late
+            if _width(gt) > self.release_width + 0.01 or self.phase_steps >= 10:
+                self.goto("retreat")
+            return self.command(gt, gt["eef_pos"], OPEN, theta)
+        # retreat: straight up, gripper open
+        return self.command(gt, np.array([can[0], can[1], can[2] + 0.12]), OPEN, theta)

@@ -219,7 +219,9 @@ class RobosuiteTaskEnv(PixelTaskEnv):
         gt = {
             "eef_pos": np.array(data.site_xpos[self._eef_site]),
             # (x, y, z, w), robosuite's convention
-            "eef_quat": rs_transform.mat2quat(data.site_xmat[self._eef_site].reshape(3, 3)),
+            "eef_quat": np.asarray(
+                rs_transform.mat2quat(data.site_xmat[self._eef_site].reshape(3, 3)), np.float64
+            ),
             # two finger joints; ~0.04 / -0.04 wide open, ~0 closed on nothing
             "gripper_qpos": np.array(data.qpos[self._gripper_qpos_idx]),
         }

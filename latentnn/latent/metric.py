@@ -16,9 +16,10 @@ import torch
 from latentnn.demos.episode import Episode
 from latentnn.latent.model import LatentModel
 
-# Query x demo-state block size for the distance matrix: bounds the temporary
-# [B, chunk] matrix to ~4M floats (16 MB) whatever the number of demo states.
-DEFAULT_CHUNK = 32768
+# Demo states per block of the distance matrix: the [B, chunk] temporary (4 MB for
+# B = 128) stays near the CPU caches whatever the number of demo states; with d = 16
+# the search is bound by memory traffic, not flops (benchmarks/results/explore_cost.md).
+DEFAULT_CHUNK = 8192
 
 
 class DemoIndex:
@@ -83,6 +84,8 @@ class DemoIndex:
     def _set_latents(self, latents: torch.Tensor) -> None:
         self.latents = latents.to(self.device, torch.float32).contiguous()
         self._sq_norms = self.latents.pow(2).sum(-1)
+        # [d, N] copy, so each block of the matmul reads contiguous memory
+        self._latents_t = self.latents.T.contiguous()
         r = self._has_next
         steps = (self.latents[r + 1] - self.latents[r]).pow(2).sum(-1)
         if not self.squared:
@@ -125,13 +128,13 @@ class DemoIndex:
         if len(self) == 0:
             raise RuntimeError("the demo index is empty")
         z = z.to(self.latents)
-        zn = z.pow(2).sum(-1, keepdim=True)
         best_val = torch.full((z.shape[0],), float("inf"), device=z.device)
         best_idx = torch.zeros(z.shape[0], dtype=torch.long, device=z.device)
         for start in range(0, len(self), self.chunk):
-            block = self.latents[start : start + self.chunk]
+            stop = start + self.chunk
+            # ||b||^2 - 2 a.b; ||a||^2 is the same for every b and left out
             d2 = torch.addmm(
-                zn + self._sq_norms[None, start : start + self.chunk], z, block.T, alpha=-2.0
+                self._sq_norms[None, start:stop], z, self._latents_t[:, start:stop], alpha=-2.0
             )
             val, arg = d2.min(dim=1)
             better = val < best_val

@@ -10,9 +10,12 @@ with f a random crop, z = mu + sigma * eps (reparameterisation), A = I + u v^T
 and z'_hat = A z + B a + c. The decoder always predicts the *un-augmented* full
 image, so the encoder learns to ignore where the crop was taken.
 
-Decoder likelihood: a Gaussian with a *fixed* standard deviation
-``cfg.decoder_std`` on pixels scaled to [0, 1] (default 1.0, the unit-variance
-choice), i.e. ``sum((x_hat - x)^2) / (2 std^2)`` per image, constant dropped.
+Decoder likelihood: a Gaussian on pixels scaled to [0, 1] with one standard
+deviation shared by all pixels: fixed at ``cfg.decoder_std`` (NLL
+``sum((x_hat - x)^2) / (2 std^2)`` per image, constant dropped), or learned when
+``cfg.decoder_std <= 0`` (a trainable scalar log-std, NLL adds ``P log std``;
+its optimum is std^2 = the per-pixel MSE, so small objects such as the
+PointMaze ball still carry weight once the background is reconstructed).
 """
 
 from __future__ import annotations
@@ -241,6 +244,10 @@ class LatentModel(nn.Module):
         self.decoder = Decoder(self.obs_shape, cfg)
         self.dynamics = Dynamics(cfg.latent_dim, action_dim, cfg.dynamics_hidden)
         self.channels_last = False
+        # learned decoder log-std (a scalar) when decoder_std <= 0, else fixed
+        self.learn_std = cfg.decoder_std <= 0
+        init = 0.0 if self.learn_std else math.log(cfg.decoder_std)
+        self.decoder_log_std = nn.Parameter(torch.tensor(init), requires_grad=self.learn_std)
 
     def set_channels_last(self, enabled: bool = True) -> LatentModel:
         """Use the channels_last memory format for the convs (faster with oneDNN on CPU)."""
@@ -271,9 +278,13 @@ class LatentModel(nn.Module):
 
     # ---- training loss ----------------------------------------------------------
     def _recon_nll(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """Gaussian NLL with fixed std (constant dropped), summed per image -> [B]."""
-        scale = 0.5 / self.cfg.decoder_std**2
-        return scale * (pred.float() - target).pow(2).flatten(1).sum(-1)
+        """Gaussian NLL (0.5 log 2 pi dropped), summed per image -> [B]."""
+        log_std = self.decoder_log_std
+        sq = (pred.float() - target).pow(2).flatten(1).sum(-1)
+        nll = 0.5 * torch.exp(-2 * log_std) * sq
+        if self.learn_std:
+            nll = nll + target[0].numel() * log_std
+        return nll
 
     def loss(
         self,
@@ -315,11 +326,7 @@ class LatentModel(nn.Module):
             metrics["next_recon_loss"] = next_recon.mean().item()
             metrics["dynamics_kl"] = dyn_kl.mean().item()
         loss = total.mean()
-        pixels = math.prod(self.obs_shape)
-        metrics.update(
-            loss=loss.item(),
-            recon_loss=recon.mean().item(),
-            kl_loss=kl.mean().item(),
-            recon_mse=recon.mean().item() * 2 * cfg.decoder_std**2 / pixels,
-        )
+        metrics.update(loss=loss.item(), recon_loss=recon.mean().item(), kl_loss=kl.mean().item())
+        if self.learn_std:
+            metrics["decoder_std"] = float(self.decoder_log_std.exp())
         return loss, metrics

@@ -1,0 +1,1 @@
+"""Experiments: ablation sweeps, benchmarks and the PointMaze distance table."""

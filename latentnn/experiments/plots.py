@@ -1,0 +1,97 @@
+"""Learning curves: eval success rate vs env steps, one figure per task.
+
+Each method's curve is the mean over seeds with a shaded +/- std band (the
+paper's style). Seeds are put on a shared step grid first
+(``stats.common_grid`` / ``stats.interpolate``); a run contributes only
+within its own evaluated step range, so a partly finished run shortens
+nothing but its own coverage (``n`` in the CSV counts the seeds at each step).
+
+Writes ``<out>/<task>.png`` and ``<out>/<task>.csv`` (columns step, method,
+mean, std, n).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+
+import matplotlib.pyplot as plt  # noqa: E402
+
+from latentnn.errors import LatentnnError  # noqa: E402
+from latentnn.experiments.results import RunResult, group, load_runs  # noqa: E402
+from latentnn.experiments.stats import common_grid, curve_band  # noqa: E402
+
+#: fixed colours so a method looks the same in every figure
+COLORS = {"rad": "tab:gray", "rad+is": "tab:blue", "rad+is+vc": "tab:orange", "full": "tab:red"}
+LABELS = {"rad": "RAD", "rad+is": "RAD+IS", "rad+is+vc": "RAD+IS+VC", "full": "Ours (full)"}
+
+
+def task_curves(by_method: dict[str, list[RunResult]]) -> list[dict[str, float]]:
+    """CSV rows (step, method, mean, std, n) for one task."""
+    rows = []
+    for method, runs in by_method.items():
+        curves = [(r.eval_steps, r.eval_success) for r in runs if len(r.eval_steps)]
+        grid = common_grid([c[0] for c in curves])
+        mean, std, n = curve_band(curves, grid)
+        for k, step in enumerate(grid):
+            if n[k]:
+                rows.append(
+                    {
+                        "step": int(step),
+                        "method": method,
+                        "mean": float(mean[k]),
+                        "std": float(std[k]),
+                        "n": int(n[k]),
+                    }
+                )
+    return rows
+
+
+def plot_task(task: str, rows: list[dict[str, float]], path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
+    for method in dict.fromkeys(r["method"] for r in rows):
+        pts = [r for r in rows if r["method"] == method]
+        x = [r["step"] for r in pts]
+        m = [r["mean"] for r in pts]
+        lo = [max(0.0, r["mean"] - r["std"]) for r in pts]
+        hi = [min(1.0, r["mean"] + r["std"]) for r in pts]
+        color = COLORS.get(method)
+        seeds = max(r["n"] for r in pts)
+        ax.plot(x, m, color=color, label=f"{LABELS.get(method, method)} (n={seeds})", lw=1.6)
+        ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0)
+    ax.set_title(task)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("eval success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_runs(runs_dir: Path, out: Path) -> list[Path]:
+    """One PNG + CSV per task found under ``runs_dir``; returns the paths written."""
+    runs = load_runs(runs_dir)
+    if not runs:
+        raise LatentnnError(f"no run folders (with config.yaml) under {runs_dir}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for task, by_method in group(runs).items():
+        rows = task_curves(by_method)
+        csv_path = out / f"{task}.csv"
+        with csv_path.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=["step", "method", "mean", "std", "n"])
+            w.writeheader()
+            w.writerows(rows)
+        written.append(csv_path)
+        if rows:
+            plot_task(task, rows, out / f"{task}.png")
+            written.append(out / f"{task}.png")
+    return written

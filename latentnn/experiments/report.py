@@ -1,0 +1,331 @@
+"""A markdown report of a sweep: final success, aggregate IQM/mean with CIs, probability
+of improvement of ``full``, and a sample-efficiency table like the paper's real-robot table.
+
+Statistics use finished runs only (``done.json`` or a train.csv at the budget);
+unfinished and crashed runs are listed, and every run is in ``runs.csv``.
+A run's final success is the success rate of its last evaluation. Writes
+``report.md``, ``runs.csv``, ``final_success.csv``, ``aggregate.csv``,
+``improvement.csv`` and ``efficiency.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from latentnn.errors import LatentnnError
+from latentnn.experiments import stats
+from latentnn.experiments.results import RunResult, group, load_runs, method_order
+from latentnn.experiments.runner import ERROR_FILE
+
+BASELINE_TARGET = "full"
+
+
+def _fmt(x: float | None, digits: int = 2) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def _pm(values: Sequence[float], digits: int = 2) -> str:
+    v = np.asarray([x for x in values if not math.isnan(x)], dtype=np.float64)
+    if not len(v):
+        return "-"
+    return f"{v.mean():.{digits}f} ± {v.std():.{digits}f}"
+
+
+def _ci(point: float, lo: float, hi: float) -> str:
+    return "-" if math.isnan(point) else f"{point:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(" --- " for _ in head) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return lines + [""]
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]], fields: Sequence[str]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(fields))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _error_line(run: RunResult) -> str:
+    path = run.path / ERROR_FILE
+    if not path.exists():
+        return ""
+    lines = [s for s in path.read_text().splitlines() if s.strip()]
+    return lines[-1].strip() if lines else ""
+
+
+def run_rows(runs: list[RunResult]) -> list[dict[str, Any]]:
+    rows = []
+    for r in runs:
+        rows.append(
+            {
+                "task": r.task,
+                "method": r.method,
+                "seed": r.seed,
+                "status": r.status,
+                "steps": r.steps,
+                "budget": r.budget,
+                "final_success": r.final_success,
+                "first_success_step": stats.steps_to_first_success(r.eval_steps, r.eval_success),
+                "convergence_step": stats.steps_to_convergence(r.eval_steps, r.eval_success),
+                "elapsed_s": r.elapsed,
+                "elapsed_estimated": r.elapsed_estimated,
+                "num_demos": r.num_demos,
+                "demo_steps": r.demo_steps,
+                "path": str(r.path),
+            }
+        )
+    return rows
+
+
+def _reached(values: list[float]) -> str:
+    got = [v for v in values if not math.isnan(v)]
+    if not got:
+        return f"not reached (0/{len(values)})"
+    return f"{_pm(got, 0)} ({len(got)}/{len(values)})"
+
+
+def _counts(values: list[int | None]) -> str:
+    got = sorted({v for v in values if v is not None})
+    return "/".join(str(v) for v in got) if got else "?"
+
+
+def build_report(runs_dir: Path, num_bootstrap: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """All tables of the report as lists of dicts, plus the markdown text (``"markdown"``)."""
+    runs = load_runs(runs_dir)
+    if not runs:
+        raise LatentnnError(f"no run folders (with config.yaml) under {runs_dir}")
+    per_run = run_rows(runs)
+    done = [r for r in runs if r.finished]
+    grouped = group(done)
+    methods = sorted({r.method for r in runs}, key=method_order)
+
+    final_rows, eff_rows = [], []
+    for task, by_method in group(runs).items():
+        for method, all_runs in by_method.items():
+            fin = grouped.get(task, {}).get(method, [])
+            scores = [r.final_success for r in fin]
+            v = np.asarray([s for s in scores if not math.isnan(s)])
+            final_rows.append(
+                {
+                    "task": task,
+                    "method": method,
+                    "n_runs": len(all_runs),
+                    "n_finished": len(fin),
+                    "mean": float(v.mean()) if len(v) else math.nan,
+                    "std": float(v.std()) if len(v) else math.nan,
+                }
+            )
+            first = [stats.steps_to_first_success(r.eval_steps, r.eval_success) for r in fin]
+            conv = [stats.steps_to_convergence(r.eval_steps, r.eval_success) for r in fin]
+            wall = [r.elapsed for r in fin if r.elapsed is not None]
+            eff_rows.append(
+                {
+                    "task": task,
+                    "method": method,
+                    "num_demos": _counts([r.num_demos for r in all_runs]),
+                    "demo_steps": _counts([r.demo_steps for r in all_runs]),
+                    "n_finished": len(fin),
+                    "first_success": _reached(first) if fin else "-",
+                    "convergence": _reached(conv) if fin else "-",
+                    "wall_clock_min": _pm([w / 60 for w in wall], 1) if wall else "-",
+                    "wall_clock_estimated": any(r.elapsed_estimated for r in fin),
+                }
+            )
+
+    def scores_of(method: str) -> dict[str, list[float]]:
+        return {t: [r.final_success for r in bm.get(method, [])] for t, bm in grouped.items()}
+
+    agg_rows = []
+    for method in methods:
+        sc = {t: s for t, s in scores_of(method).items() if s}
+        iqm = stats.aggregate_ci(sc, "iqm", num_bootstrap, seed=seed)
+        mean = stats.aggregate_ci(sc, "mean", num_bootstrap, seed=seed)
+        agg_rows.append(
+            {
+                "method": method,
+                "n_runs": sum(len(s) for s in sc.values()),
+                "n_tasks": len(sc),
+                "iqm": iqm[0],
+                "iqm_lo": iqm[1],
+                "iqm_hi": iqm[2],
+                "mean": mean[0],
+                "mean_lo": mean[1],
+                "mean_hi": mean[2],
+            }
+        )
+
+    poi_rows = []
+    if BASELINE_TARGET in methods:
+        x = {t: s for t, s in scores_of(BASELINE_TARGET).items() if s}
+        for other in methods:
+            if other == BASELINE_TARGET:
+                continue
+            y = {t: s for t, s in scores_of(other).items() if s}
+            p, lo, hi = stats.probability_of_improvement_ci(x, y, num_bootstrap, seed=seed)
+            poi_rows.append(
+                {
+                    "x": BASELINE_TARGET,
+                    "y": other,
+                    "p": p,
+                    "lo": lo,
+                    "hi": hi,
+                    "n_tasks": len(set(x) & set(y)),
+                }
+            )
+
+    report = {
+        "runs": per_run,
+        "final_success": final_rows,
+        "aggregate": agg_rows,
+        "improvement": poi_rows,
+        "efficiency": eff_rows,
+    }
+    report["markdown"] = _markdown(Path(runs_dir), runs, report, num_bootstrap)
+    return report
+
+
+def _markdown(
+    runs_dir: Path, runs: list[RunResult], rep: dict[str, Any], num_bootstrap: int
+) -> str:
+    n_done = sum(r.finished for r in runs)
+    n_crash = sum(r.crashed for r in runs)
+    out = [
+        f"# Sweep report: {runs_dir}",
+        "",
+        f"{time.strftime('%Y-%m-%d %H:%M')}; {len(runs)} runs: {n_done} finished, "
+        f"{len(runs) - n_done - n_crash} unfinished, {n_crash} crashed. Statistics use the "
+        "finished runs; a run's final success is the success rate of its last evaluation.",
+        "",
+        "## Final success rate",
+        "",
+        "Mean ± std (population std) over finished seeds.",
+        "",
+    ]
+    out += _table(
+        ("task", "method", "finished / runs", "final success"),
+        [
+            (r["task"], r["method"], f"{r['n_finished']}/{r['n_runs']}", _pm_row(r))
+            for r in rep["final_success"]
+        ],
+    )
+    out += [
+        "## Aggregate over tasks",
+        "",
+        f"IQM (mean of the middle 50% of runs) and mean of final success over all finished "
+        f"runs; 95% percentile CIs from {num_bootstrap} stratified bootstrap resamples "
+        "(runs resampled within each task).",
+        "",
+    ]
+    out += _table(
+        ("method", "runs", "tasks", "IQM [95% CI]", "mean [95% CI]"),
+        [
+            (
+                r["method"],
+                r["n_runs"],
+                r["n_tasks"],
+                _ci(r["iqm"], r["iqm_lo"], r["iqm_hi"]),
+                _ci(r["mean"], r["mean_lo"], r["mean_hi"]),
+            )
+            for r in rep["aggregate"]
+        ],
+    )
+    if rep["improvement"]:
+        out += [
+            f"## Probability of improvement of `{BASELINE_TARGET}`",
+            "",
+            "P(X > Y): chance that a random finished run of X has a higher final success "
+            "than one of Y (ties count 1/2), averaged over tasks; 95% bootstrap CI.",
+            "",
+        ]
+        out += _table(
+            ("comparison", "P(X > Y) [95% CI]", "tasks"),
+            [
+                (f"{r['x']} > {r['y']}", _ci(r["p"], r["lo"], r["hi"]), r["n_tasks"])
+                for r in rep["improvement"]
+            ],
+        )
+    out += [
+        "## Sample efficiency",
+        "",
+        "As the paper's real-robot table. Steps: mean ± std over the finished runs that "
+        "reached it (reached / finished). First success: first evaluation with success "
+        "rate > 0. Convergence: first evaluation from which every later evaluation has "
+        "success rate >= 0.8, with at least 3 of them. Wall-clock: minutes per run "
+        "(~ = estimated from train.csv throughput).",
+        "",
+    ]
+    out += _table(
+        (
+            "task",
+            "method",
+            "demo trajectories",
+            "demo steps",
+            "steps to first success",
+            "steps to convergence",
+            "wall-clock (min)",
+        ),
+        [
+            (
+                r["task"],
+                r["method"],
+                r["num_demos"],
+                r["demo_steps"],
+                r["first_success"],
+                r["convergence"],
+                ("~" if r["wall_clock_estimated"] and r["wall_clock_min"] != "-" else "")
+                + r["wall_clock_min"],
+            )
+            for r in rep["efficiency"]
+        ],
+    )
+    pending = [r for r in runs if not r.finished]
+    out += ["## Unfinished runs", ""]
+    if not pending:
+        out += ["None: every run reached its budget.", ""]
+    else:
+        out += _table(
+            ("run", "status", "steps / budget", "last success", "error"),
+            [
+                (
+                    str(r.path),
+                    r.status,
+                    f"{r.steps}/{r.budget}",
+                    _fmt(r.final_success),
+                    _error_line(r).replace("|", "/"),
+                )
+                for r in pending
+            ],
+        )
+    return "\n".join(out)
+
+
+def _pm_row(r: dict[str, Any]) -> str:
+    if math.isnan(r["mean"]):
+        return "-"
+    return f"{r['mean']:.2f} ± {r['std']:.2f}"
+
+
+def write_report(
+    runs_dir: Path, out: Path, num_bootstrap: int = 2000, seed: int = 0
+) -> Path:
+    """Write report.md and its CSVs to ``out``; returns the report's path."""
+    rep = build_report(runs_dir, num_bootstrap, seed)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("runs", "final_success", "aggregate", "improvement", "efficiency"):
+        rows = rep[name]
+        if rows:
+            _write_csv(out / f"{name}.csv", rows, list(rows[0]))
+    path = out / "report.md"
+    path.write_text(rep["markdown"])
+    return path

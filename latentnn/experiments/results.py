@@ -1,0 +1,149 @@
+"""Read run folders (a sweep's, or any folder of ``latentnn train`` runs) for plots and reports.
+
+A run is any folder under the root that holds ``config.yaml``. Its eval curve
+comes from ``eval.csv``; it counts as finished when ``done.json`` (written by
+``latentnn sweep``) covers the config's budget, or, for runs without one, when
+``train.csv`` reached the budget.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from latentnn.config import METHODS
+from latentnn.experiments.runner import DONE_FILE, ERROR_FILE, META_FILE, read_json
+
+
+@dataclass
+class RunResult:
+    path: Path
+    task: str
+    method: str
+    seed: int
+    budget: int
+    steps: int
+    """Env steps reached (done.json, else the last train.csv / eval.csv row)."""
+    eval_steps: np.ndarray
+    """int64 [E]: env step of each evaluation."""
+    eval_success: np.ndarray
+    """float64 [E]: eval success rate at each evaluation."""
+    finished: bool
+    crashed: bool
+    elapsed: float | None
+    """Wall seconds: done.json ``elapsed``, else estimated from train.csv throughput."""
+    elapsed_estimated: bool
+    num_demos: int | None
+    demo_steps: int | None
+
+    @property
+    def status(self) -> str:
+        if self.finished:
+            return "done"
+        return "crashed" if self.crashed else "unfinished"
+
+    @property
+    def final_success(self) -> float:
+        """Success rate of the last evaluation (NaN when the run has none)."""
+        return float(self.eval_success[-1]) if len(self.eval_success) else math.nan
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _elapsed_from_train_csv(rows: list[dict[str, str]]) -> float | None:
+    """Sum of (steps between log rows) / steps_per_sec: wall time between the logs,
+    evaluations and model phases included (the loop measures throughput on the wall clock)."""
+    total, prev = 0.0, 0
+    for r in rows:
+        step, sps = int(float(r["step"])), r.get("time/steps_per_sec", "")
+        if sps not in ("", None) and float(sps) > 0:
+            total += (step - prev) / float(sps)
+            prev = step
+    return total if prev else None
+
+
+def load_run(path: Path) -> RunResult | None:
+    """One run folder, or None if ``config.yaml`` is unreadable."""
+    path = Path(path)
+    try:
+        cfg = yaml.safe_load((path / "config.yaml").read_text())
+    except (OSError, yaml.YAMLError):
+        return None
+    if not isinstance(cfg, dict) or "env" not in cfg or "train" not in cfg:
+        return None
+    budget = int(cfg["train"]["steps"])
+    evals = _rows(path / "eval.csv")
+    eval_steps = np.array([int(float(r["step"])) for r in evals], dtype=np.int64)
+    eval_success = np.array([float(r["eval/success_rate"]) for r in evals], dtype=np.float64)
+    train = _rows(path / "train.csv")
+    steps = max([int(float(train[-1]["step"])) if train else 0, *eval_steps.tolist(), 0])
+    done = read_json(path / DONE_FILE)
+    meta = read_json(path / META_FILE) or {}
+    demo_info = {**(meta.get("demo_info") or {}), **(done or {})}
+    elapsed, estimated = None, False
+    if done is not None:
+        steps = int(done.get("step", steps))
+        elapsed = float(done["elapsed"]) if done.get("elapsed") is not None else None
+    if elapsed is None:
+        elapsed, estimated = _elapsed_from_train_csv(train), True
+    finished = steps >= budget
+    return RunResult(
+        path=path,
+        task=str(cfg["env"]["task"]),
+        method=str(cfg["train"]["method"]),
+        seed=int(cfg["train"]["seed"]),
+        budget=budget,
+        steps=steps,
+        eval_steps=eval_steps,
+        eval_success=eval_success,
+        finished=finished,
+        crashed=(path / ERROR_FILE).exists() and not finished,
+        elapsed=elapsed,
+        elapsed_estimated=estimated and elapsed is not None,
+        num_demos=_int_or_none(demo_info.get("num_demos")),
+        demo_steps=_int_or_none(demo_info.get("demo_steps")),
+    )
+
+
+def _int_or_none(x: Any) -> int | None:
+    return None if x is None else int(x)
+
+
+def load_runs(root: Path) -> list[RunResult]:
+    """Every run folder under ``root`` (``root`` itself included), sorted by task, method
+    (ablation-ladder order), seed."""
+    root = Path(root)
+    runs = []
+    for cfg_path in sorted(root.rglob("config.yaml")):
+        if "checkpoint" in cfg_path.parts[len(root.parts) :]:
+            continue
+        run = load_run(cfg_path.parent)
+        if run is not None:
+            runs.append(run)
+    return sorted(runs, key=lambda r: (r.task, method_order(r.method), r.seed, str(r.path)))
+
+
+def method_order(method: str) -> tuple[int, str]:
+    return (METHODS.index(method) if method in METHODS else len(METHODS), method)
+
+
+def group(runs: list[RunResult]) -> dict[str, dict[str, list[RunResult]]]:
+    """task -> method -> runs (methods in ablation-ladder order)."""
+    out: dict[str, dict[str, list[RunResult]]] = {}
+    for r in runs:
+        out.setdefault(r.task, {}).setdefault(r.method, []).append(r)
+    return {
+        t: dict(sorted(by_m.items(), key=lambda kv: method_order(kv[0])))
+        for t, by_m in sorted(out.items())
+    }

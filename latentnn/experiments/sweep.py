@@ -1,0 +1,399 @@
+"""Ablation sweeps: a (task x method x seed) grid of runs, resumable, on local workers or Ray.
+
+    latentnn sweep --tasks lift,pointmaze --methods rad,rad+is,rad+is+vc,full --seeds 0-4 \
+        --preset cpu --budget 30000 --out sweeps/ablation
+
+Each run gets ``<out>/<task>/<method>/seed<k>/`` (method names are kept as
+they are: ``+`` is legal on every common file system, and the folder then
+reads like the ``--method`` flag). Demos come from ``<demos-dir>/<task>.hdf5``,
+collected with the scripted policy when missing. Re-running the same command
+skips runs whose ``done.json`` covers the budget, resumes runs that have a
+checkpoint, and retries crashed ones; a crash is saved to ``<run>/error.txt``
+and the other runs go on.
+
+Local runs go to a process pool (spawn context: each worker starts a fresh
+interpreter, so its OpenMP thread count is set before torch loads). With
+``--ray-address`` each run is one Ray task and Ray does the scheduling.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import multiprocessing
+import os
+import re
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from latentnn.config import METHODS, make_config
+from latentnn.errors import LatentnnError
+from latentnn.experiments.runner import (
+    DONE_FILE,
+    ERROR_FILE,
+    RunSpec,
+    execute_run,
+    is_finished,
+    read_json,
+    set_thread_env,
+)
+
+#: demonstrations per task (paper: 5 / 10 / 10 / 20); pointmaze and fake are ours
+PAPER_NUM_DEMOS = {"lift": 5, "door": 10, "stack": 10, "move_can": 20, "pointmaze": 10, "fake": 10}
+#: keys the grid sets itself; passing them as overrides is a mistake
+GRID_KEYS = ("env.task", "train.method", "train.seed", "train.steps", "train.num_threads")
+
+
+# ---- grid -----------------------------------------------------------------------
+def parse_list(text: str, what: str) -> list[str]:
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    if not items:
+        raise LatentnnError(f"--{what} is empty: give a comma-separated list")
+    return list(dict.fromkeys(items))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,3,7-8"`` -> [0, 3, 7, 8]."""
+    seeds: list[int] = []
+    for part in parse_list(text, "seeds"):
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if m is None or (m.group(2) is not None and int(m.group(2)) < int(m.group(1))):
+            raise LatentnnError(f"--seeds: cannot read {part!r}; use e.g. 0-4 or 0,2,5")
+        lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+        seeds += [s for s in range(lo, hi + 1) if s not in seeds]
+    return seeds
+
+
+def safe_name(text: str) -> str:
+    """A folder name: letters, digits and ``. _ + -`` kept, anything else -> ``_``."""
+    return re.sub(r"[^A-Za-z0-9._+-]", "_", text)
+
+
+def run_dir_for(out: Path, task: str, method: str, seed: int) -> Path:
+    return Path(out) / safe_name(task) / safe_name(method) / f"seed{seed}"
+
+
+def expand_grid(
+    tasks: Sequence[str],
+    methods: Sequence[str],
+    seeds: Sequence[int],
+    out: Path,
+    *,
+    preset: str = "cpu",
+    budget: int | None = None,
+    overrides: dict[str, str] | None = None,
+    demos_dir: Path = Path("demos"),
+    threads: int = 1,
+) -> list[RunSpec]:
+    """One ``RunSpec`` per (task, method, seed), in that nesting order.
+
+    Every config is resolved here (raises ``LatentnnError`` on a bad task,
+    method or override) so a typo fails before any run starts.
+    """
+    # absolute paths: workers (Ray's especially) need not share the caller's working dir
+    out, demos_dir = Path(out).resolve(), Path(demos_dir).resolve()
+    overrides = dict(overrides or {})
+    clash = [k for k in GRID_KEYS if k in overrides]
+    if clash:
+        raise LatentnnError(
+            f"{', '.join(clash)} are set by the sweep grid: use --tasks, --methods, --seeds, "
+            "--budget and --threads-per-run instead"
+        )
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise LatentnnError(f"unknown method(s) {', '.join(bad)}: choose from {', '.join(METHODS)}")
+    if budget is None:
+        budget = make_config(preset, overrides | {"env.task": "fake"}).train.steps
+    specs = []
+    for task in tasks:
+        for method in methods:
+            for seed in seeds:
+                spec = RunSpec(
+                    task=task,
+                    method=method,
+                    seed=int(seed),
+                    run_dir=str(run_dir_for(out, task, method, seed)),
+                    demos_path=str(Path(demos_dir) / f"{safe_name(task)}.hdf5"),
+                    preset=preset,
+                    budget=int(budget),
+                    overrides=overrides,
+                    threads=threads,
+                )
+                spec.make_config()  # validate now
+                specs.append(spec)
+    return specs
+
+
+# ---- demonstrations ---------------------------------------------------------------
+def ensure_demos(
+    task: str, path: Path, image_size: int, num_demos: int | None = None, seed: int = 0
+) -> dict[str, Any]:
+    """Collect ``path`` with the scripted policy if it is missing; return its counts.
+
+    Returns ``{"num_demos", "total_steps", "collected"}``. An existing file is
+    checked against ``image_size`` now, not in every worker.
+    """
+    from latentnn.demos.io import load_demos
+
+    path = Path(path)
+    collected = False
+    if not path.exists():
+        from latentnn.demos.collect import collect_demos
+        from latentnn.demos.io import save_demos
+
+        n = num_demos or PAPER_NUM_DEMOS.get(task, 10)
+        episodes, stats = collect_demos(task, n, image_size=image_size, seed=seed)
+        save_demos(
+            path, episodes, task=task, image_size=image_size, camera_names=stats["camera_names"]
+        )
+        collected = True
+    _, meta = load_demos(path, image_size=image_size, task=task)
+    return {"num_demos": meta["num_demos"], "total_steps": meta["total_steps"], "collected": collected}
+
+
+def prepare_demos(
+    specs: Sequence[RunSpec], num_demos: int | None = None, log: Callable[[str], None] = print
+) -> None:
+    """Make sure each task's demo file exists (collected once, here, not in the workers)
+    and record its counts in the specs."""
+    info: dict[str, dict[str, Any]] = {}
+    for spec in specs:
+        if spec.demos_path not in info:
+            size = spec.make_config().env.image_size
+            info[spec.demos_path] = ensure_demos(spec.task, Path(spec.demos_path), size, num_demos)
+            d = info[spec.demos_path]
+            verb = "collected" if d["collected"] else "using"
+            log(
+                f"sweep: {verb} {spec.demos_path}: {d['num_demos']} {spec.task} demos, "
+                f"{d['total_steps']} steps"
+            )
+            if num_demos and d["num_demos"] != num_demos and not d["collected"]:
+                log(f"sweep: note: --num-demos {num_demos} ignored, the file exists")
+        d = info[spec.demos_path]
+        spec.demo_info = {"num_demos": d["num_demos"], "demo_steps": d["total_steps"]}
+
+
+# ---- status -------------------------------------------------------------------------
+def last_eval(run_dir: Path) -> tuple[int | None, float | None]:
+    """(step of the last train/eval row, last eval success rate) from the run's CSVs."""
+    step, success = None, None
+    for name in ("train.csv", "eval.csv"):
+        path = Path(run_dir) / name
+        if not path.exists():
+            continue
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        if rows:
+            step = max(step or 0, int(float(rows[-1]["step"])))
+            if name == "eval.csv":
+                success = float(rows[-1]["eval/success_rate"])
+    return step, success
+
+
+def run_state(spec: RunSpec) -> str:
+    """``done``, ``partial`` (checkpoint, no done.json), ``crashed`` (error.txt) or ``new``."""
+    from latentnn.checkpoint import find_checkpoint
+
+    run_dir = Path(spec.run_dir)
+    if is_finished(run_dir, spec.budget):
+        return "done"
+    if (run_dir / ERROR_FILE).exists():
+        return "crashed"
+    return "partial" if find_checkpoint(run_dir) is not None else "new"
+
+
+# ---- execution ----------------------------------------------------------------------
+Report = Callable[[RunSpec, dict[str, Any]], None]
+
+
+def run_local(specs: Sequence[RunSpec], workers: int, on_result: Report) -> dict[str, dict]:
+    """Run ``specs`` on ``workers`` spawned processes, at most ``workers`` in flight.
+
+    Keeping the window at ``workers`` means a worker that dies hard (out of
+    memory, killed) breaks only the runs in flight: they are marked crashed
+    (they resume from their checkpoints next time) and a fresh pool continues.
+    """
+    results: dict[str, dict] = {}
+    queue = list(specs)
+    ctx = multiprocessing.get_context("spawn")
+    while queue:
+        pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=ctx,
+            initializer=set_thread_env,
+            initargs=(specs[0].threads,),
+        )
+        inflight: dict[Future, RunSpec] = {}
+        broken = False
+        try:
+            while queue or inflight:
+                while queue and len(inflight) < workers and not broken:
+                    spec = queue.pop(0)
+                    inflight[pool.submit(execute_run, spec)] = spec
+                if not inflight:
+                    break
+                finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    spec = inflight.pop(fut)
+                    try:
+                        res = fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        res = _died(spec, "its worker process died (out of memory? killed?)")
+                    results[spec.run_dir] = res
+                    on_result(spec, res)
+                if broken and not inflight:
+                    break
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return results
+
+
+def _died(spec: RunSpec, why: str) -> dict[str, Any]:
+    Path(spec.run_dir).mkdir(parents=True, exist_ok=True)
+    (Path(spec.run_dir) / ERROR_FILE).write_text(f"{why}\n")
+    return {"status": "crashed", "step": None, "last_success_rate": None, "error": why}
+
+
+def run_ray(
+    specs: Sequence[RunSpec], address: str, gpus_per_run: float, on_result: Report
+) -> dict[str, dict]:
+    """One Ray task per run (``num_cpus = threads``); Ray schedules them on the cluster."""
+    try:
+        import ray
+    except ImportError:
+        raise LatentnnError(
+            "--ray-address needs Ray: pip install 'latentnn[ray]' (or 'ray[default]')"
+        ) from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        # "local" starts a private instance; "auto" or host:port joins a running cluster
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if address != "local":
+            kwargs["address"] = address
+        ray.init(**kwargs)
+    try:
+        threads = specs[0].threads if specs else 1
+        task = ray.remote(execute_run).options(
+            num_cpus=threads,
+            num_gpus=gpus_per_run,
+            # a retried run resumes from its checkpoint, so one retry of a dead worker is cheap
+            max_retries=1,
+            runtime_env={"env_vars": {"OMP_NUM_THREADS": str(threads)}},
+        )
+        pending = {task.remote(spec): spec for spec in specs}
+        results: dict[str, dict] = {}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                spec = pending.pop(ref)
+                try:
+                    res = ray.get(ref)
+                except ray.exceptions.RayError as e:
+                    res = _died(spec, f"Ray task failed: {str(e).strip().splitlines()[0]}")
+                results[spec.run_dir] = res
+                on_result(spec, res)
+        return results
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def default_workers(threads: int) -> int:
+    return max(1, len(os.sched_getaffinity(0)) // max(1, threads))
+
+
+def run_sweep(
+    specs: Sequence[RunSpec],
+    *,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    gpus_per_run: float = 0.0,
+    log: Callable[[str], None] = print,
+) -> list[dict[str, Any]]:
+    """Skip finished runs, run the rest; returns one status row per spec (grid order)."""
+    todo, results = [], {}
+    for spec in specs:
+        state = run_state(spec)
+        if state == "done":
+            results[spec.run_dir] = {"status": "skipped"}
+        else:
+            todo.append(spec)
+    log(
+        f"sweep: {len(specs)} runs, {len(specs) - len(todo)} already finished, "
+        f"{sum(run_state(s) == 'partial' for s in todo)} to resume, "
+        f"{sum(run_state(s) == 'crashed' for s in todo)} to retry"
+    )
+
+    def on_result(spec: RunSpec, res: dict[str, Any]) -> None:
+        what = res["status"] + (f": {res['error']}" if res.get("error") else "")
+        log(f"  {spec.task} {spec.method} seed {spec.seed}: {what}")
+
+    t0 = time.perf_counter()
+    if todo:
+        if ray_address:
+            results |= run_ray(todo, ray_address, gpus_per_run, on_result)
+        else:
+            n = min(workers or default_workers(todo[0].threads), len(todo))
+            log(f"sweep: {len(todo)} runs on {n} local worker(s), {todo[0].threads} thread(s) each")
+            results |= run_local(todo, n, on_result)
+    log(f"sweep: finished in {(time.perf_counter() - t0) / 60:.1f} min")
+    return [status_row(spec, results.get(spec.run_dir, {})) for spec in specs]
+
+
+def status_row(spec: RunSpec, result: dict[str, Any]) -> dict[str, Any]:
+    step, success = last_eval(Path(spec.run_dir))
+    done = read_json(Path(spec.run_dir) / DONE_FILE)
+    if done is not None:
+        step = int(done["step"])
+    status = result.get("status") or run_state(spec)
+    return {
+        "task": spec.task,
+        "method": spec.method,
+        "seed": spec.seed,
+        "status": status,
+        "steps": step,
+        "last_success": success,
+        "error": result.get("error"),
+    }
+
+
+def format_table(rows: Sequence[dict[str, Any]]) -> str:
+    head = ("task", "method", "seed", "status", "steps", "last success")
+    body = [
+        (
+            r["task"],
+            r["method"],
+            str(r["seed"]),
+            r["status"],
+            "-" if r["steps"] is None else str(r["steps"]),
+            "-"
+            if r["last_success"] is None or math.isnan(r["last_success"])
+            else f"{r['last_success']:.2f}",
+        )
+        for r in rows
+    ]
+    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)) for b in body]
+    return "\n".join(lines)
+
+
+def write_sweep_yaml(out: Path, specs: Sequence[RunSpec], command: str, **grid: Any) -> None:
+    """``<out>/sweep.yaml``: the grid, the command and the run folders (relative to out)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = {
+        "command": command,
+        **grid,
+        "updated": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "runs": [os.path.relpath(s.run_dir, out.resolve()) for s in specs],
+    }
+    (out / "sweep.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
