@@ -29,7 +29,11 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
     for key, (typ, doc) in field_docs().items():
         flag = "--" + key.replace("_", "-")
         g.add_argument(
-            flag, dest=f"cfg:{key}", default=None, metavar=typ.__name__.upper(), help=doc
+            flag,
+            dest=f"cfg:{key}",
+            default=None,
+            metavar=typ.__name__.upper(),
+            help=doc.replace("%", "%%"),
         )
 
 
@@ -125,6 +129,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     import shlex
 
     from latentnn.experiments import sweep
+    from latentnn.experiments.sweep_demos import prepare_demos
 
     if args.threads_per_run < 1:
         raise LatentnnError(f"--threads-per-run must be >= 1, got {args.threads_per_run}")
@@ -149,7 +154,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         threads=args.threads_per_run,
     )
     command = shlex.join(["latentnn", *getattr(args, "argv", [])])
-    sweep.write_sweep_yaml(
+    changed = sweep.write_sweep_yaml(
         out,
         specs,
         command,
@@ -165,7 +170,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         threads_per_run=args.threads_per_run,
         ray_address=args.ray_address,
     )
-    sweep.prepare_demos(specs, args.num_demos)
+    if changed:
+        print(
+            f"sweep: note: {out} was swept with other settings ({'; '.join(changed)}); finished "
+            "runs are kept as they are, unfinished ones refuse to resume with another config"
+        )
+    prepare_demos(specs, args.num_demos)
     rows = sweep.run_sweep(
         specs, workers=args.workers, ray_address=args.ray_address, gpus_per_run=args.gpus_per_run
     )

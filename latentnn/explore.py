@@ -8,16 +8,19 @@ For a sampled transition (o, a, o', r, d):
 with (i*, t*) the nearest demo observation under ADM. The reward depends on the
 *current* encoder, so it is computed when the batch is sampled, never stored.
 
-Encoding o' is the expensive part: the model encoder's two stride-1 convs cost
-about 20-30 ms for 128 frames at the cpu-preset size (64 px, crop 56), i.e.
-30-50% of a cpu-preset SAC update (50-100 ms), while the nearest-neighbour search
-over 10k demo states costs ~1 ms. So latents of o' are cached per replay slot
-(keyed by ``Batch.index``) and encoded lazily: a slot is re-encoded only when the
-model changed since it was cached (``on_model_update`` bumps a version) or its
-frame changed (the ring overwrote it; detected with an exact 64-bit fingerprint
-of the frame, ~0.2 ms per batch). Every frame is thus encoded at most once per
-model version, never more often than at sample time, and the result equals what
-the current encoder gives. Measured costs: benchmarks/results/explore_cost.md.
+Encoding o' is the expensive part. Measured at the cpu-preset size (64 px, crop
+56, batch 128, 2 shared cores, low load): encoding 128 o' takes 29-34 ms, about
+as long as a whole cpu-preset SAC update (32-38 ms, bf16 + channels_last), while
+the nearest-neighbour search over 1k demo states takes 0.15 ms. So latents of o'
+are cached per replay slot (keyed by ``Batch.index``) and encoded lazily: a slot
+is re-encoded only when the model changed since it was cached
+(``on_model_update`` bumps a version) or its frame changed (the ring overwrote
+it; detected with an exact 64-bit fingerprint of the frame). A batch whose slots
+are all cached costs 0.6-0.7 ms; over a 2500-update model phase the amortised
+cost is 0.75 ms (2k transitions in the buffer) to 8.9 ms (100k) per update,
+against 34 ms for sample-time encoding. Every frame is encoded at most once per
+model version, and the result equals what the current encoder gives
+(benchmarks/results/explore_cost.md).
 """
 
 from __future__ import annotations

@@ -315,9 +315,7 @@ def _pm_row(r: dict[str, Any]) -> str:
     return f"{r['mean']:.2f} ± {r['std']:.2f}"
 
 
-def write_report(
-    runs_dir: Path, out: Path, num_bootstrap: int = 2000, seed: int = 0
-) -> Path:
+def write_report(runs_dir: Path, out: Path, num_bootstrap: int = 2000, seed: int = 0) -> Path:
     """Write report.md and its CSVs to ``out``; returns the report's path."""
     rep = build_report(runs_dir, num_bootstrap, seed)
     out = Path(out)

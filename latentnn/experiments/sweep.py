@@ -44,8 +44,6 @@ from latentnn.experiments.runner import (
     set_thread_env,
 )
 
-#: demonstrations per task (paper: 5 / 10 / 10 / 20); pointmaze and fake are ours
-PAPER_NUM_DEMOS = {"lift": 5, "door": 10, "stack": 10, "move_can": 20, "pointmaze": 10, "fake": 10}
 #: keys the grid sets itself; passing them as overrides is a mistake
 GRID_KEYS = ("env.task", "train.method", "train.seed", "train.steps", "train.num_threads")
 
@@ -130,55 +128,6 @@ def expand_grid(
     return specs
 
 
-# ---- demonstrations ---------------------------------------------------------------
-def ensure_demos(
-    task: str, path: Path, image_size: int, num_demos: int | None = None, seed: int = 0
-) -> dict[str, Any]:
-    """Collect ``path`` with the scripted policy if it is missing; return its counts.
-
-    Returns ``{"num_demos", "total_steps", "collected"}``. An existing file is
-    checked against ``image_size`` now, not in every worker.
-    """
-    from latentnn.demos.io import load_demos
-
-    path = Path(path)
-    collected = False
-    if not path.exists():
-        from latentnn.demos.collect import collect_demos
-        from latentnn.demos.io import save_demos
-
-        n = num_demos or PAPER_NUM_DEMOS.get(task, 10)
-        episodes, stats = collect_demos(task, n, image_size=image_size, seed=seed)
-        save_demos(
-            path, episodes, task=task, image_size=image_size, camera_names=stats["camera_names"]
-        )
-        collected = True
-    _, meta = load_demos(path, image_size=image_size, task=task)
-    return {"num_demos": meta["num_demos"], "total_steps": meta["total_steps"], "collected": collected}
-
-
-def prepare_demos(
-    specs: Sequence[RunSpec], num_demos: int | None = None, log: Callable[[str], None] = print
-) -> None:
-    """Make sure each task's demo file exists (collected once, here, not in the workers)
-    and record its counts in the specs."""
-    info: dict[str, dict[str, Any]] = {}
-    for spec in specs:
-        if spec.demos_path not in info:
-            size = spec.make_config().env.image_size
-            info[spec.demos_path] = ensure_demos(spec.task, Path(spec.demos_path), size, num_demos)
-            d = info[spec.demos_path]
-            verb = "collected" if d["collected"] else "using"
-            log(
-                f"sweep: {verb} {spec.demos_path}: {d['num_demos']} {spec.task} demos, "
-                f"{d['total_steps']} steps"
-            )
-            if num_demos and d["num_demos"] != num_demos and not d["collected"]:
-                log(f"sweep: note: --num-demos {num_demos} ignored, the file exists")
-        d = info[spec.demos_path]
-        spec.demo_info = {"num_demos": d["num_demos"], "demo_steps": d["total_steps"]}
-
-
 # ---- status -------------------------------------------------------------------------
 def last_eval(run_dir: Path) -> tuple[int | None, float | None]:
     """(step of the last train/eval row, last eval success rate) from the run's CSVs."""
@@ -212,8 +161,14 @@ def run_state(spec: RunSpec) -> str:
 Report = Callable[[RunSpec, dict[str, Any]], None]
 
 
-def run_local(specs: Sequence[RunSpec], workers: int, on_result: Report) -> dict[str, dict]:
-    """Run ``specs`` on ``workers`` spawned processes, at most ``workers`` in flight.
+def run_local(
+    specs: Sequence[RunSpec],
+    workers: int,
+    on_result: Report,
+    job: Callable[[RunSpec], dict[str, Any]] = execute_run,
+) -> dict[str, dict]:
+    """Run ``job(spec)`` for each spec on ``workers`` spawned processes, at most ``workers``
+    in flight (``job`` must be importable by the workers).
 
     Keeping the window at ``workers`` means a worker that dies hard (out of
     memory, killed) breaks only the runs in flight: they are marked crashed
@@ -235,7 +190,7 @@ def run_local(specs: Sequence[RunSpec], workers: int, on_result: Report) -> dict
             while queue or inflight:
                 while queue and len(inflight) < workers and not broken:
                     spec = queue.pop(0)
-                    inflight[pool.submit(execute_run, spec)] = spec
+                    inflight[pool.submit(job, spec)] = spec
                 if not inflight:
                     break
                 finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
@@ -336,14 +291,20 @@ def run_sweep(
         log(f"  {spec.task} {spec.method} seed {spec.seed}: {what}")
 
     t0 = time.perf_counter()
-    if todo:
-        if ray_address:
+    try:
+        if todo and ray_address:
             results |= run_ray(todo, ray_address, gpus_per_run, on_result)
-        else:
+        elif todo:
             n = min(workers or default_workers(todo[0].threads), len(todo))
             log(f"sweep: {len(todo)} runs on {n} local worker(s), {todo[0].threads} thread(s) each")
             results |= run_local(todo, n, on_result)
-    log(f"sweep: finished in {(time.perf_counter() - t0) / 60:.1f} min")
+    except KeyboardInterrupt:
+        # the workers got the same SIGINT: running trainers checkpoint and stop
+        log("sweep: interrupted; re-run the same command to resume")
+        for spec in todo:
+            if spec.run_dir not in results and run_state(spec) != "done":
+                results[spec.run_dir] = {"status": "interrupted"}
+    log(f"sweep: {(time.perf_counter() - t0) / 60:.1f} min")
     return [status_row(spec, results.get(spec.run_dir, {})) for spec in specs]
 
 
@@ -386,10 +347,22 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def write_sweep_yaml(out: Path, specs: Sequence[RunSpec], command: str, **grid: Any) -> None:
-    """``<out>/sweep.yaml``: the grid, the command and the run folders (relative to out)."""
+def write_sweep_yaml(out: Path, specs: Sequence[RunSpec], command: str, **grid: Any) -> list[str]:
+    """``<out>/sweep.yaml``: the grid, the command and the run folders (relative to out).
+
+    Returns the run-defining settings (preset, overrides) that differ from
+    an earlier sweep.yaml in ``out``: finished runs are kept as they were made.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    changed = []
+    try:
+        old = yaml.safe_load((out / "sweep.yaml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        old = {}
+    for key in ("preset", "overrides"):  # a new budget just extends the runs
+        if key in old and key in grid and old[key] != grid[key]:
+            changed.append(f"{key}: {old[key]!r} -> {grid[key]!r}")
     data = {
         "command": command,
         **grid,
@@ -397,3 +370,4 @@ def write_sweep_yaml(out: Path, specs: Sequence[RunSpec], command: str, **grid: 
         "runs": [os.path.relpath(s.run_dir, out.resolve()) for s in specs],
     }
     (out / "sweep.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    return changed

@@ -328,5 +328,5 @@ class LatentModel(nn.Module):
         loss = total.mean()
         metrics.update(loss=loss.item(), recon_loss=recon.mean().item(), kl_loss=kl.mean().item())
         if self.learn_std:
-            metrics["decoder_std"] = float(self.decoder_log_std.exp())
+            metrics["decoder_std"] = float(self.decoder_log_std.detach().exp())
         return loss, metrics

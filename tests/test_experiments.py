@@ -1,0 +1,405 @@
+"""Experiment suite: sweep grid and resumability (real runs on the fake task), statistics
+with known answers, plots and the report on synthetic run folders."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from latentnn.cli import main
+from latentnn.config import make_config, to_dict
+from latentnn.demos.collect import collect_demos
+from latentnn.demos.io import load_demos, save_demos
+from latentnn.errors import LatentnnError
+from latentnn.experiments import stats
+from latentnn.experiments.plots import plot_runs
+from latentnn.experiments.report import build_report, write_report
+from latentnn.experiments.sweep import (
+    expand_grid,
+    format_table,
+    parse_seeds,
+    run_dir_for,
+    run_local,
+    run_state,
+    run_sweep,
+)
+from latentnn.experiments.sweep_demos import prepare_demos
+from latentnn.run import build_trainer
+
+# evaluate after every episode so a 60-step fake run has an eval curve
+FAST = {"train.eval_every": "1"}
+
+
+@pytest.fixture(scope="module")
+def demos_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("demos")
+    episodes, stats_ = collect_demos("fake", 3, image_size=32, seed=0)
+    save_demos(
+        d / "fake.hdf5", episodes, task="fake", image_size=32, camera_names=stats_["camera_names"]
+    )
+    return d
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# ---- grid -------------------------------------------------------------------------------
+def test_parse_seeds():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("0,3,7-8") == [0, 3, 7, 8]
+    assert parse_seeds("2,2,1-2") == [2, 1]
+    for bad in ("a", "3-1", "", "1-"):
+        with pytest.raises(LatentnnError, match="seeds"):
+            parse_seeds(bad)
+
+
+def test_expand_grid_names_and_order(tmp_path):
+    specs = expand_grid(
+        ["fake", "pointmaze"],
+        ["rad", "rad+is+vc"],
+        [0, 3],
+        tmp_path / "sw",
+        preset="debug",
+        budget=123,
+        overrides={"agent.hidden_dim": "64"},
+        demos_dir=tmp_path / "demos",
+        threads=2,
+    )
+    assert len(specs) == 8
+    cells = [(s.task, s.method, s.seed) for s in specs]
+    assert cells[:3] == [("fake", "rad", 0), ("fake", "rad", 3), ("fake", "rad+is+vc", 0)]
+    s = specs[2]
+    assert Path(s.run_dir) == (tmp_path / "sw" / "fake" / "rad+is+vc" / "seed0").resolve()
+    assert Path(s.demos_path) == (tmp_path / "demos" / "fake.hdf5").resolve()
+    cfg = s.make_config()
+    assert (cfg.env.task, cfg.train.method, cfg.train.seed, cfg.train.steps) == (
+        "fake",
+        "rad+is+vc",
+        0,
+        123,
+    )
+    assert cfg.agent.hidden_dim == 64 and cfg.train.num_threads == 2 and cfg.agent.value_clip
+    assert specs[-1].demos_path.endswith("pointmaze.hdf5")
+    assert run_dir_for(tmp_path, "a/b", "x y", 1) == tmp_path / "a_b" / "x_y" / "seed1"
+    # the preset's budget when none is given
+    (d,) = expand_grid(["fake"], ["rad"], [0], tmp_path, preset="debug")
+    assert d.budget == make_config("debug", {"env.task": "fake"}).train.steps
+
+
+def test_expand_grid_rejects_bad_input(tmp_path):
+    with pytest.raises(LatentnnError, match="unknown method"):
+        expand_grid(["fake"], ["rad", "nope"], [0], tmp_path)
+    with pytest.raises(LatentnnError, match="unknown task"):
+        expand_grid(["nope"], ["rad"], [0], tmp_path)
+    with pytest.raises(LatentnnError, match="set by the sweep grid"):
+        expand_grid(["fake"], ["rad"], [0], tmp_path, overrides={"train.seed": "3"})
+    with pytest.raises(LatentnnError, match="unknown config key"):
+        expand_grid(["fake"], ["rad"], [0], tmp_path, overrides={"agent.nope": "3"})
+
+
+# ---- sweep execution (real runs) --------------------------------------------------------
+def _fake_specs(out: Path, demos_dir: Path, seeds, budget: int = 60):
+    return expand_grid(
+        ["fake"],
+        ["rad+is+vc"],
+        seeds,
+        out,
+        preset="debug",
+        budget=budget,
+        overrides=FAST,
+        demos_dir=demos_dir,
+    )
+
+
+def test_sweep_skips_finished_resumes_partial_reports_crash(tmp_path, demos_dir):
+    out = tmp_path / "sw"
+    specs = _fake_specs(out, demos_dir, [0, 1, 2])
+    prepare_demos(specs, log=lambda s: None)
+    assert specs[0].demo_info == {"num_demos": 3, "demo_steps": 15}
+    # seed 1: an unfinished run (checkpoint at step 30, no done.json)
+    half = dataclasses.replace(specs[1], budget=30)
+    build_trainer(
+        half.make_config(), Path(half.demos_path), Path(half.run_dir), progress=False
+    ).run()
+    assert run_state(specs[1]) == "partial"
+    # seed 2: crashes (missing demo file); the others must go on
+    good_demos = specs[2].demos_path
+    specs[2].demos_path = str(tmp_path / "missing.hdf5")
+    lines: list[str] = []
+    rows = run_sweep(specs, workers=2, log=lines.append)
+    assert [r["status"] for r in rows] == ["done", "done", "crashed"]
+    assert [r["steps"] for r in rows[:2]] == [60, 60]
+    assert "1 to resume" in lines[0]
+    run0, run1, run2 = (Path(s.run_dir) for s in specs)
+    done0 = json.loads((run0 / "done.json").read_text())
+    assert done0["step"] == 60 and done0["num_demos"] == 3 and done0["elapsed"] > 0
+    assert len(done0["eval_step"]) >= 3  # eval after each 20-step episode
+    assert "resumed" in (run1 / "log.txt").read_text()
+    assert "at step 30" in (run1 / "log.txt").read_text()
+    steps = [int(r["step"]) for r in read_csv(run1 / "train.csv")]
+    assert steps == sorted(set(steps)) and steps[-1] == 60
+    assert "does not exist" in (run2 / "error.txt").read_text()
+    assert not (run2 / "done.json").exists()
+    assert "does not exist" in rows[2]["error"]
+    table = format_table(rows)
+    assert "crashed" in table and table.count("done") == 2
+
+    # re-run the same sweep with the demo path fixed: finished runs are skipped untouched,
+    # the crashed one is retried and its error cleared
+    mtime = (run0 / "done.json").stat().st_mtime_ns
+    specs[2].demos_path = good_demos
+    rows = run_sweep(specs, workers=1, log=lambda s: None)
+    assert [r["status"] for r in rows] == ["skipped", "skipped", "done"]
+    assert (run0 / "done.json").stat().st_mtime_ns == mtime
+    assert not (run2 / "error.txt").exists()
+    assert json.loads((run2 / "done.json").read_text())["step"] == 60
+
+
+def test_cli_sweep_collects_demos_and_writes_sweep_yaml(tmp_path, capsys):
+    out, demos = tmp_path / "sw", tmp_path / "demos"
+    argv = [
+        "sweep", "--tasks", "fake", "--methods", "rad+is+vc", "--seeds", "0",
+        "--preset", "debug", "--budget", "40", "--out", str(out), "--demos-dir", str(demos),
+        "--num-demos", "2", "--workers", "1", "--train.eval-every", "1",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    _, meta = load_demos(demos / "fake.hdf5")
+    assert meta["num_demos"] == 2
+    sweep = yaml.safe_load((out / "sweep.yaml").read_text())
+    assert sweep["runs"] == ["fake/rad+is+vc/seed0"]
+    assert sweep["budget"] == 40 and sweep["overrides"] == {"train.eval_every": "1"}
+    assert sweep["command"].startswith("latentnn sweep --tasks fake")
+    printed = capsys.readouterr().out
+    assert "status" in printed and "done" in printed
+    assert json.loads((out / "fake/rad+is+vc/seed0/done.json").read_text())["step"] == 40
+    # nothing left to do: a second call skips the run
+    assert main(argv) == 0
+    assert "skipped" in capsys.readouterr().out
+
+
+def die_on_seed_one(spec) -> dict:
+    """A sweep job for the workers: seed 1 kills its process (as the OOM killer would)."""
+    import os
+
+    if spec.seed == 1:
+        os._exit(9)
+    Path(spec.run_dir).mkdir(parents=True, exist_ok=True)
+    return {"status": "done", "step": spec.seed, "last_success_rate": 1.0, "error": None}
+
+
+def test_dead_worker_marks_its_run_crashed_and_the_pool_restarts(tmp_path):
+    specs = expand_grid(["fake"], ["rad"], [1, 0, 2], tmp_path / "sw", preset="debug")
+    seen: list[tuple[int, str]] = []
+    results = run_local(
+        specs, 1, lambda spec, res: seen.append((spec.seed, res["status"])), die_on_seed_one
+    )
+    assert seen == [(1, "crashed"), (0, "done"), (2, "done")]
+    assert "died" in results[specs[0].run_dir]["error"]
+    assert "died" in (Path(specs[0].run_dir) / "error.txt").read_text()
+    assert run_state(specs[0]) == "crashed"
+
+
+@pytest.mark.parametrize("command", ["sweep", "plot", "report", "train"])
+def test_help_prints(command, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([command, "--help"])
+    assert e.value.code == 0 and "--" in capsys.readouterr().out
+
+
+def test_sweep_on_local_ray(tmp_path, demos_dir):
+    pytest.importorskip("ray", reason="ray is not installed: pip install 'latentnn[ray]'")
+    specs = _fake_specs(tmp_path / "sw", demos_dir, [0, 1], budget=40)
+    rows = run_sweep(specs, ray_address="local", log=lambda s: None)
+    assert [r["status"] for r in rows] == ["done", "done"]
+    for s in specs:
+        assert json.loads((Path(s.run_dir) / "done.json").read_text())["step"] == 40
+
+
+# ---- statistics ---------------------------------------------------------------------------
+def test_iqm_known_values():
+    assert stats.iqm(np.arange(1, 9)) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
+    x = np.random.default_rng(0).permutation(100).astype(float)
+    assert stats.iqm(x) == pytest.approx(np.sort(x)[25:75].mean())
+    assert stats.iqm([0, 0, 1, 1, 1, 1, 100, 100]) == pytest.approx(1.0)  # outliers trimmed
+
+
+def test_bootstrap_ci_contains_true_mean_and_is_stratified():
+    rng = np.random.default_rng(1)
+    scores = {"a": rng.normal(0.5, 0.1, 1000), "b": rng.normal(0.5, 0.1, 1000)}
+    point, lo, hi = stats.aggregate_ci(scores, "mean", num_bootstrap=500)
+    assert lo < 0.5 < hi and hi - lo < 0.03
+    assert point == pytest.approx(np.concatenate(list(scores.values())).mean())
+    point, lo, hi = stats.aggregate_ci(scores, "iqm", num_bootstrap=500)
+    assert lo < 0.5 < hi
+    # stratified: each resample keeps 2 runs of task a and 6 of task b, so the mean of
+    # every resample is 6/8 (an unstratified bootstrap would vary)
+    strat = {"a": [0.0, 0.0], "b": [1.0] * 6}
+    assert stats.aggregate_ci(strat, "mean", num_bootstrap=200) == pytest.approx((0.75, 0.75, 0.75))
+    # NaN scores (runs without an evaluation) are left out
+    assert stats.aggregate_ci({"a": [1.0, np.nan]}, "mean")[0] == 1.0
+
+
+def test_probability_of_improvement():
+    x, y = {"a": [0.8, 0.9, 1.0], "b": [0.5, 0.6]}, {"a": [0.1, 0.2], "b": [0.0, 0.1, 0.4]}
+    assert stats.probability_of_improvement(x, y) == 1.0
+    assert stats.probability_of_improvement_ci(x, y, 300) == (1.0, 1.0, 1.0)
+    assert stats.probability_of_improvement(y, x) == 0.0
+    same = {"a": [0.3, 0.5, 0.7]}
+    assert stats.probability_of_improvement(same, same) == pytest.approx(0.5)
+    # a task each way averages to 1/2; ties count half
+    assert stats.probability_of_improvement({"a": [1], "b": [0]}, {"a": [0], "b": [1]}) == 0.5
+    assert stats.probability_of_improvement({"a": [1, 2]}, {"a": [1.5]}) == 0.5
+    assert stats.probability_of_improvement({"a": [1.0, 1.0]}, {"a": [1.0, 0.0]}) == 0.75
+    # tasks only one method has are ignored
+    assert stats.probability_of_improvement({"a": [1], "c": [0]}, {"a": [0]}) == 1.0
+    p, lo, hi = stats.probability_of_improvement_ci({"a": [0.2, 0.6, 0.9]}, {"a": [0.5]}, 500)
+    assert p == pytest.approx(2 / 3) and 0.0 <= lo < p < hi <= 1.0
+
+
+def test_steps_to_first_success_and_convergence():
+    steps = np.arange(1, 9) * 100
+    curve = [0.0, 0.0, 0.3, 0.8, 0.9, 0.6, 0.8, 1.0]
+    assert stats.steps_to_first_success(steps, curve) == 300
+    assert math.isnan(stats.steps_to_first_success(steps, np.zeros(8)))
+    # 0.6 at step 600 breaks the first stretch; from 700 on only 2 evals remain (< 3)
+    assert math.isnan(stats.steps_to_convergence(steps, curve))
+    assert stats.steps_to_convergence(steps, curve, min_evals=2) == 700
+    assert stats.steps_to_convergence(steps, [0, 0.9, 0.5, 0.8, 0.9, 1.0, 0.8, 0.9]) == 400
+    assert stats.steps_to_convergence(steps, np.ones(8)) == 100
+    assert math.isnan(stats.steps_to_convergence(steps, [0] * 7 + [1]))  # one lucky eval
+    assert math.isnan(stats.steps_to_convergence(steps, [1] * 7 + [0.5]))  # falls off at the end
+
+
+def test_interpolation_onto_common_grid():
+    out = stats.interpolate([0, 10], [0.0, 1.0], [5, 10, 15])
+    assert out[:2] == pytest.approx([0.5, 1.0]) and math.isnan(out[2])
+    assert stats.common_grid([[10, 20, 30], [10, 20, 30]]).tolist() == [10, 20, 30]
+    grid = stats.common_grid([[10, 20, 30], [15, 25, 40]])
+    assert grid[0] == 10 and grid[-1] == 40 and len(grid) == 3
+    mean, std, n = stats.curve_band([([0, 10], [0.0, 1.0]), ([0, 20], [0.0, 0.0])], [0, 10, 20])
+    assert mean.tolist() == pytest.approx([0.0, 0.5, 0.0])
+    assert std.tolist() == pytest.approx([0.0, 0.5, 0.0])
+    assert n.tolist() == [2, 2, 1]
+
+
+# ---- plots and report on synthetic run folders ------------------------------------------
+def write_run(
+    root: Path,
+    task: str,
+    method: str,
+    seed: int,
+    success: list[float],
+    *,
+    every: int = 100,
+    budget: int | None = None,
+    finished: bool = True,
+    elapsed: float = 120.0,
+    crashed: bool = False,
+) -> Path:
+    """A run folder as `latentnn sweep` leaves it, with eval success ``success`` every
+    ``every`` steps."""
+    run = run_dir_for(root, task, method, seed)
+    run.mkdir(parents=True)
+    steps = [every * (k + 1) for k in range(len(success))]
+    budget = budget or steps[-1]
+    cfg = make_config("debug", {"env.task": "fake", "train.method": method})
+    cfg.env.task, cfg.train.seed, cfg.train.steps = task, seed, budget  # tasks need no sim here
+    (run / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    with (run / "eval.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "eval/success_rate", "eval/return", "eval/episode_length"])
+        w.writerows([s, p, 0.0, 10] for s, p in zip(steps, success))
+    with (run / "train.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "time/steps_per_sec"])
+        w.writerows([s, 10.0] for s in steps)  # 10 steps/s -> every/10 s per row
+    if finished:
+        done = {"step": budget, "elapsed": elapsed, "num_demos": 5, "demo_steps": 94}
+        (run / "done.json").write_text(json.dumps(done))
+    if crashed:
+        (run / "error.txt").write_text("Traceback...\nRuntimeError: boom\n")
+    return run
+
+
+def test_plot_writes_png_and_csv_with_mean_std(tmp_path):
+    write_run(tmp_path, "lift", "full", 0, [0.0, 0.5, 1.0])
+    write_run(tmp_path, "lift", "full", 1, [0.0, 1.0, 1.0])
+    write_run(tmp_path, "lift", "rad", 0, [0.0, 0.0, 0.2])
+    write_run(tmp_path, "door", "rad", 0, [0.1, 0.3])
+    written = plot_runs(tmp_path, tmp_path / "plots")
+    assert {p.name for p in written} == {"lift.png", "lift.csv", "door.png", "door.csv"}
+    png = (tmp_path / "plots" / "lift.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    rows = read_csv(tmp_path / "plots" / "lift.csv")
+    full = [r for r in rows if r["method"] == "full"]
+    assert [int(r["step"]) for r in full] == [100, 200, 300]
+    assert [float(r["mean"]) for r in full] == pytest.approx([0.0, 0.75, 1.0])
+    assert [float(r["std"]) for r in full] == pytest.approx([0.0, 0.25, 0.0])
+    assert {r["n"] for r in full} == {"2"}
+    rad = [r for r in rows if r["method"] == "rad"]
+    assert [float(r["mean"]) for r in rad] == pytest.approx([0.0, 0.0, 0.2])
+    assert [r["method"] for r in rows[:1]] == ["rad"]  # ablation-ladder order
+
+
+def test_report_numbers_on_synthetic_sweep(tmp_path):
+    root = tmp_path / "sw"
+    for task in ("lift", "door"):
+        for seed, final in enumerate([1.0, 0.9, 0.8]):
+            write_run(root, task, "full", seed, [0.0, 0.5, 0.9, 0.9, final], elapsed=600)
+        for seed, final in enumerate([0.1, 0.2, 0.3]):
+            write_run(root, task, "rad", seed, [0.0, 0.0, 0.0, 0.1, final], elapsed=300)
+    write_run(root, "lift", "rad", 7, [0.0, 0.5], budget=500, finished=False)
+    write_run(root, "lift", "rad", 8, [0.0], budget=500, finished=False, crashed=True)
+
+    rep = build_report(root, num_bootstrap=300)
+    final = {(r["task"], r["method"]): r for r in rep["final_success"]}
+    assert final["lift", "full"]["mean"] == pytest.approx(0.9)
+    assert final["lift", "full"]["std"] == pytest.approx(np.std([1.0, 0.9, 0.8]))
+    assert final["lift", "rad"]["mean"] == pytest.approx(0.2)  # unfinished runs left out
+    assert (final["lift", "rad"]["n_finished"], final["lift", "rad"]["n_runs"]) == (3, 5)
+    agg = {r["method"]: r for r in rep["aggregate"]}
+    assert agg["full"]["mean"] == pytest.approx(0.9) and agg["full"]["n_runs"] == 6
+    assert agg["full"]["iqm"] == pytest.approx(0.9)  # middle of [.8 .8 .9 .9 1 1]
+    assert agg["full"]["iqm_lo"] <= 0.9 <= agg["full"]["iqm_hi"]
+    (poi,) = rep["improvement"]
+    assert (poi["y"], poi["p"], poi["lo"], poi["hi"], poi["n_tasks"]) == ("rad", 1.0, 1.0, 1.0, 2)
+    eff = {(r["task"], r["method"]): r for r in rep["efficiency"]}
+    # full: first success at 200 (0.5), converged from 300 (0.9 0.9 >=0.8 to the end)
+    assert eff["lift", "full"]["first_success"] == "200 ± 0 (3/3)"
+    assert eff["lift", "full"]["convergence"] == "300 ± 0 (3/3)"
+    assert eff["lift", "rad"]["first_success"] == "400 ± 0 (3/3)"
+    assert eff["lift", "rad"]["convergence"] == "not reached (0/3)"
+    assert eff["lift", "full"]["wall_clock_min"] == "10.0 ± 0.0"
+    assert (eff["lift", "full"]["num_demos"], eff["lift", "full"]["demo_steps"]) == ("5", "94")
+
+    md = rep["markdown"]
+    assert "14 runs: 12 finished, 1 unfinished, 1 crashed" in md
+    assert "| lift | full | 3/3 | 0.90 ± 0.08 |" in md
+    assert "| lift | rad | 3/5 | 0.20 ± 0.08 |" in md
+    assert "full > rad | 1.00 [1.00, 1.00] | 2 |" in md
+    assert "| 200/500 | 0.50 |" in md and "RuntimeError: boom" in md
+
+    # the CLI writes the report and every CSV; plot from the CLI too
+    assert main(["report", "--runs", str(root), "--out", str(tmp_path / "rep")]) == 0
+    for name in ("report.md", "runs.csv", "final_success.csv", "aggregate.csv",
+                 "improvement.csv", "efficiency.csv"):  # fmt: skip
+        assert (tmp_path / "rep" / name).exists()
+    runs_csv = read_csv(tmp_path / "rep" / "runs.csv")
+    assert len(runs_csv) == 14 and {r["status"] for r in runs_csv} == {
+        "done",
+        "unfinished",
+        "crashed",
+    }
+    path = write_report(root, tmp_path / "rep2", num_bootstrap=100)
+    assert path.read_text().startswith("# Sweep report")
+    assert main(["plot", "--runs", str(root)]) == 0
+    assert (root / "plots" / "lift.png").exists() and (root / "plots" / "door.csv").exists()
