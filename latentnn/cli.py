@@ -207,6 +207,36 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _csv(text: str | None, cast=str) -> tuple | None:
+    return None if text is None else tuple(cast(x) for x in text.split(",") if x)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import shlex
+
+    from latentnn.experiments.bench import make_settings, run_bench
+
+    settings = make_settings(
+        args.quick,
+        sections=_csv(args.only),
+        repeats=args.repeats,
+        threads=args.threads,
+        presets=_csv(args.presets),
+        explore_preset=args.explore_preset,
+        env_tasks=_csv(args.tasks),
+        image_sizes=_csv(args.image_sizes, int),
+        env_steps=args.env_steps,
+        loop_task=args.loop_task,
+        loop_preset=args.loop_preset,
+        loop_steps=args.loop_steps,
+        loop_demos=args.loop_demos,
+        methods=_csv(args.methods),
+    )
+    command = shlex.join(["latentnn", *getattr(args, "argv", [])])
+    run_bench(settings, Path(args.out), command)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="latentnn",
@@ -278,6 +308,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "bench",
+        help="measure throughput on this machine (CSV + markdown)",
+        description="Env steps/s, SAC and latent-model updates/s, exploration-reward cost, "
+        "replay memory and whole-loop steps/s; each figure the median of --repeats "
+        "measurements with min and max. Run it on an otherwise idle machine.",
+    )
+    p.add_argument("--out", default="benchmarks/results/throughput", help="writes OUT.csv, OUT.md")
+    p.add_argument(
+        "--quick", action="store_true", help="tiny repeats and budgets, loop on the fake task"
+    )
+    p.add_argument("--only", help="comma list of env,sac,latent,explore,replay,loop (default all)")
+    p.add_argument("--repeats", type=int, help="measurements per figure (default 5, quick 3)")
+    p.add_argument("--threads", type=int, help="torch threads (default: all usable cores)")
+    p.add_argument("--presets", help="presets of sac, latent, replay (default paper,cpu)")
+    p.add_argument("--explore-preset", help="preset of the explore section (default cpu)")
+    p.add_argument("--tasks", help="env tasks (default lift,door,stack,move_can,pointmaze)")
+    p.add_argument("--image-sizes", help="env image sizes (default 64,128)")
+    p.add_argument("--env-steps", type=int, help="env steps per repeat (default 20, quick 3)")
+    p.add_argument("--loop-task", help="task of the loop section (default lift, quick fake)")
+    p.add_argument("--loop-preset", help="preset of the loop section (default cpu, quick debug)")
+    p.add_argument("--loop-steps", type=int, help="env steps per loop run (default 300)")
+    p.add_argument("--loop-demos", help="demo file for the loop (default demos/<task>.hdf5)")
+    p.add_argument("--methods", help="loop methods (default rad,rad+is,rad+is+vc,full)")
+    p.set_defaults(func=cmd_bench)
     return parser
 
 

@@ -222,8 +222,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "train.num_eval_episodes": 2,
         "train.checkpoint_every": 100,
         "train.log_every": 50,
-        # bf16 costs more than it saves on nets this small
+        # bf16 and a second thread cost more than they save on nets this small
         "train.fast_cpu": False,
+        "train.num_threads": 1,
     },
 }
 

@@ -19,9 +19,17 @@ def debug_config(**overrides):
 def make_agent(cfg, autocast_dtype=None, channels_last=False, seed=0, **kw) -> SACAgent:
     torch.manual_seed(seed)
     s = cfg.env.image_size
-    return SACAgent(cfg.agent, (6, s, s), 7, cfg.env.crop_size,
-                    value_bounds(cfg) if cfg.agent.value_clip else None, torch.device("cpu"),
-                    autocast_dtype=autocast_dtype, channels_last=channels_last, **kw)
+    return SACAgent(
+        cfg.agent,
+        (6, s, s),
+        7,
+        cfg.env.crop_size,
+        value_bounds(cfg) if cfg.agent.value_clip else None,
+        torch.device("cpu"),
+        autocast_dtype=autocast_dtype,
+        channels_last=channels_last,
+        **kw,
+    )
 
 
 def fake_buffer(cfg, num_steps: int = 200, num_demos: int = 3, seed: int = 0) -> ReplayBuffer:

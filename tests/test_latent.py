@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from latentnn.config import ExploreConfig, make_config
+from latentnn.demos.collect import rollout
 from latentnn.demos.episode import Episode
 from latentnn.demos.scripted import FakeGoalPolicy
 from latentnn.envs.fake import FakeImageEnv
@@ -32,28 +33,6 @@ torch.set_num_threads(1)
 
 
 # ---- helpers -----------------------------------------------------------------
-def rollout(env: FakeImageEnv, policy, seed: int) -> Episode:
-    obs, info = env.reset(seed=seed)
-    frames, states, actions, rewards, terms = [obs], [info["state"]], [], [], []
-    while True:
-        action = np.asarray(policy(obs, info), dtype=np.float32)
-        obs, r, term, trunc, info = env.step(action)
-        frames.append(obs)
-        states.append(info["state"])
-        actions.append(action)
-        rewards.append(r)
-        terms.append(term)
-        if term or trunc:
-            break
-    return Episode(
-        np.stack(frames),
-        np.stack(actions),
-        np.asarray(rewards, np.float32),
-        np.asarray(terms, bool),
-        np.stack(states),
-    )
-
-
 def random_policy(rng):
     return lambda obs, info: rng.uniform(-1, 1, 7).astype(np.float32)
 
@@ -250,7 +229,7 @@ def test_trainer_stops_on_plateau(fake_data):
     _, demos, online = fake_data
     buf = make_buffer(demos, online)
     cfg = trainer_cfg(max_updates=1000)
-    trainer = ModelTrainer(ScriptedLossModel(lambda n: 5.0), cfg)
+    trainer = ModelTrainer(ScriptedLossModel(lambda n: 5.0), cfg, channels_last=False)
     m = trainer.fit(buf, np.random.default_rng(0))
     # evals at 10 (best), 20, 30, 40 (3 misses, >= min_updates) -> stop at 40
     assert m["model/updates"] == 40
@@ -262,7 +241,9 @@ def test_trainer_stops_on_plateau(fake_data):
 def test_trainer_plateau_waits_for_min_updates(fake_data):
     _, demos, online = fake_data
     buf = make_buffer(demos, online)
-    trainer = ModelTrainer(ScriptedLossModel(lambda n: 5.0), trainer_cfg(min_updates=55))
+    trainer = ModelTrainer(
+        ScriptedLossModel(lambda n: 5.0), trainer_cfg(min_updates=55), channels_last=False
+    )
     m = trainer.fit(buf, np.random.default_rng(0))
     assert m["model/updates"] == 60  # misses pile up, but the first allowed eval is at 60
     assert trainer.last_stop_reason == "plateau"
@@ -271,7 +252,9 @@ def test_trainer_plateau_waits_for_min_updates(fake_data):
 def test_trainer_stops_at_max_updates(fake_data):
     _, demos, online = fake_data
     buf = make_buffer(demos, online)
-    trainer = ModelTrainer(ScriptedLossModel(lambda n: 100 * 0.9**n), trainer_cfg())
+    trainer = ModelTrainer(
+        ScriptedLossModel(lambda n: 100 * 0.9**n), trainer_cfg(), channels_last=False
+    )
     m = trainer.fit(buf, np.random.default_rng(0))
     assert m["model/updates"] == 60
     assert trainer.last_stop_reason == "max_updates"

@@ -80,8 +80,23 @@ def test_incompatible_checkpoint_refused(tmp_path, fake_demos):
 def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
     run = tmp_path / "cli-run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    args = [*CLI, "train", "--preset", "debug", "--task", "fake", "--method", "rad+is+vc",
-            "--demos", str(fake_demos), "--steps", "250", "--run-dir", str(run), "--no-progress"]
+    args = [
+        *CLI,
+        "train",
+        "--preset",
+        "debug",
+        "--task",
+        "fake",
+        "--method",
+        "rad+is+vc",
+        "--demos",
+        str(fake_demos),
+        "--steps",
+        "250",
+        "--run-dir",
+        str(run),
+        "--no-progress",
+    ]
     done = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "eval success" in done.stderr + done.stdout
@@ -90,8 +105,12 @@ def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
     assert len(read_csv(run / "eval.csv")) >= 1
 
     video = tmp_path / "eval.mp4"
-    res = subprocess.run([*CLI, "eval", "--run-dir", str(run), "--episodes", "2", "--video",
-                          str(video)], capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [*CLI, "eval", "--run-dir", str(run), "--episodes", "2", "--video", str(video)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     assert "success rate" in res.stdout
     import imageio.v2 as imageio
@@ -101,9 +120,13 @@ def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
     assert len(frames) >= 2
 
     # a longer run stopped by SIGTERM checkpoints where it was and resumes from there
-    proc = subprocess.Popen([*args[:-5], "--steps", "100000", "--run-dir", str(run), "--resume",
-                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
+    proc = subprocess.Popen(
+        [*args[:-5], "--steps", "100000", "--run-dir", str(run), "--resume", "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     deadline = time.time() + 180
     while time.time() < deadline and int(read_csv(run / "train.csv")[-1]["step"]) <= 300:
         time.sleep(0.5)
@@ -120,10 +143,28 @@ def test_cli_bad_input_one_line(tmp_path):
     bad.write_bytes(b"not an hdf5 file")
     for argv in (
         ["train", "--task", "nope", "--run-dir", str(tmp_path / "a")],
-        ["train", "--task", "fake", "--preset", "debug", "--demos", str(bad),
-         "--run-dir", str(tmp_path / "b")],
-        ["collect", "--task", "fake", "--num-demos", "1", "--out", str(tmp_path / "c.hdf5"),
-         "--image-size", "30"],
+        [
+            "train",
+            "--task",
+            "fake",
+            "--preset",
+            "debug",
+            "--demos",
+            str(bad),
+            "--run-dir",
+            str(tmp_path / "b"),
+        ],
+        [
+            "collect",
+            "--task",
+            "fake",
+            "--num-demos",
+            "1",
+            "--out",
+            str(tmp_path / "c.hdf5"),
+            "--image-size",
+            "30",
+        ],
     ):
         res = subprocess.run([*CLI, *argv], capture_output=True, text=True, timeout=120)
         assert res.returncode == 2

@@ -12,13 +12,22 @@ from latentnn.envs import make_env
 from latentnn.errors import LatentnnError
 
 
-def rollout(env: Any, policy: Any, seed: int) -> Episode:
-    """Run ``policy`` in ``env`` from ``reset(seed=seed)`` until it ends."""
-    obs, info = env.reset(seed=seed)
-    policy.reset(info)
+def rollout(
+    env: Any,
+    policy: Any,
+    seed: int,
+    options: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+) -> Episode:
+    """Run ``policy(obs, info)`` in ``env`` from ``reset(seed=seed, options=options)``
+    until the episode ends or ``max_steps`` steps pass. ``policy.reset(info)`` is
+    called first when the policy has one."""
+    obs, info = env.reset(seed=seed, options=options)
+    if hasattr(policy, "reset"):
+        policy.reset(info)
     frames, states = [obs], [info["state"]]
     actions, rewards, terminated = [], [], []
-    while True:
+    while max_steps is None or len(actions) < max_steps:
         action = np.asarray(policy(obs, info), dtype=np.float32)
         obs, reward, term, trunc, info = env.step(action)
         frames.append(obs)

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from latentnn.config import LatentConfig, make_config
+from latentnn.demos.collect import rollout
 from latentnn.demos.episode import Episode
 from latentnn.latent.model import LatentModel
 from latentnn.latent.trainer import ModelTrainer
@@ -59,27 +60,7 @@ def random_reset_options(env: Any, rng: np.random.Generator) -> dict[str, Any]:
 
 def run_episode(env, act, rng, options: dict[str, Any], max_steps: int) -> Episode:
     """Roll out ``act(obs, info)`` for at most ``max_steps`` steps."""
-    obs, info = env.reset(seed=int(rng.integers(2**31)), options=options)
-    if hasattr(act, "reset"):
-        act.reset(info)
-    frames, states, actions, rewards, terms = [obs], [info["state"]], [], [], []
-    for _ in range(max_steps):
-        action = np.asarray(act(obs, info), dtype=np.float32)
-        obs, reward, term, trunc, info = env.step(action)
-        frames.append(obs)
-        states.append(info["state"])
-        actions.append(action)
-        rewards.append(reward)
-        terms.append(term)
-        if term or trunc:
-            break
-    return Episode(
-        obs=np.stack(frames).astype(np.uint8),
-        actions=np.stack(actions),
-        rewards=np.asarray(rewards, np.float32),
-        terminated=np.asarray(terms, bool),
-        states=np.stack(states),
-    )
+    return rollout(env, act, int(rng.integers(2**31)), options=options, max_steps=max_steps)
 
 
 class SmoothRandomActions:

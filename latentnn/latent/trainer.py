@@ -32,9 +32,13 @@ class ModelTrainer:
     """Adam on ``LatentModel.loss`` over replay transitions (demos included).
 
     autocast_dtype: e.g. ``torch.bfloat16`` to run the forward pass under CPU/CUDA
-    autocast (the loss terms themselves are computed in float32), or None.
-    channels_last: use the channels_last memory format for the convs.
-    See benchmarks/results/latent_speed.md for which is faster on which machine.
+    autocast (the loss terms themselves are computed in float32), or None. On the
+    2-core AMX CPU, bf16 + channels_last was the fastest (149 vs 434 ms fp32 for a
+    cpu-preset update) with a 4e-5 relative loss change; pass it when
+    ``train.fast_cpu`` is on.
+    channels_last: channels_last memory format for the convs; on by default since
+    fp32 with the default layout was 8x slower (3.5 s vs 434 ms) there.
+    See benchmarks/results/latent_speed.md.
     """
 
     def __init__(
@@ -43,7 +47,7 @@ class ModelTrainer:
         cfg: LatentConfig,
         device: str | torch.device = "cpu",
         autocast_dtype: torch.dtype | None = None,
-        channels_last: bool = False,
+        channels_last: bool = True,
     ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device)
