@@ -214,7 +214,8 @@ def _csv(text: str | None, cast=str) -> tuple | None:
 def cmd_bench(args: argparse.Namespace) -> int:
     import shlex
 
-    from latentnn.experiments.bench import make_settings, run_bench
+    from latentnn.experiments.bench import run_bench
+    from latentnn.experiments.bench_settings import make_settings
 
     settings = make_settings(
         args.quick,

@@ -10,8 +10,8 @@ import pytest
 from latentnn.cli import main
 from latentnn.config import METHODS, make_config
 from latentnn.errors import LatentnnError
-from latentnn.experiments.bench import make_settings
 from latentnn.experiments.bench_output import COLUMNS
+from latentnn.experiments.bench_settings import make_settings
 
 ARGV = [
     "bench",

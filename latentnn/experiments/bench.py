@@ -24,15 +24,15 @@ import os
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 import torch
 
-from latentnn.config import METHODS, PRESETS, make_config, value_bounds
+from latentnn.config import make_config, value_bounds
 from latentnn.envs import TASKS
 from latentnn.errors import LatentnnError
 from latentnn.experiments.bench_output import (
@@ -42,19 +42,19 @@ from latentnn.experiments.bench_output import (
     write_csv,
     write_markdown,
 )
+from latentnn.experiments.bench_settings import BenchSettings
 from latentnn.replay import ReplayBuffer
 from latentnn.runtime import cpu_supports_bf16
 
-SECTIONS = ("env", "sac", "latent", "explore", "replay", "loop")
-ENV_TASKS = ("lift", "door", "stack", "move_can", "pointmaze")
 BENCHMARKS_DIR = Path(__file__).resolve().parents[2] / "benchmarks"
 ACTION_DIM = 7
 DEMO_LENGTH = 50  # steps per synthetic demo trajectory in the explore section
 
 SECTION_DOCS = {
-    "env": "Env steps/s with small random actions (reset excluded). `1 camera` renders only "
-    "camera 0. Render `fast`: shadows, reflections and anti-aliasing off (latentnn's default); "
-    "`full`: all on (robosuite's default).",
+    "env": "Env steps/s with small random actions (reset excluded). `1 cam` renders camera 0 "
+    "only (robosuite: an env built with that camera alone; PointMaze, fake: a subclass whose "
+    "render skips camera 1). Render `fast`: shadows, reflections and anti-aliasing off "
+    "(latentnn's default); `full`: all on (robosuite's default).",
     "sac": "One SAC update (critic + every 2nd actor/target update) on a random batch of the "
     "preset's size; `bf16+cl` = bf16 autocast + channels_last.",
     "latent": "One `ModelTrainer.update` (gather + loss + backward + Adam) at the preset's "
@@ -68,80 +68,6 @@ SECTION_DOCS = {
     "counts from the end of the first latent-model fit (method `full`) to the last env step. "
     "`initial model fit` is that first fit alone.",
 }
-
-
-@dataclass
-class BenchSettings:
-    sections: tuple[str, ...] = SECTIONS
-    """Sections to run, in this order."""
-    quick: bool = False
-    """Tiny repeats and budgets (smoke test; not for reporting)."""
-    repeats: int = 5
-    """Measurements per figure."""
-    threads: int = 0
-    """torch threads; 0 = all usable cores."""
-    presets: tuple[str, ...] = ("paper", "cpu")
-    """Presets of the sac, latent and replay sections."""
-    explore_preset: str = "cpu"
-    """Preset (batch, latent size, model) of the explore section."""
-    env_tasks: tuple[str, ...] = ENV_TASKS
-    """Tasks of the env section."""
-    image_sizes: tuple[int, ...] = (64, 128)
-    """Image sizes of the env section."""
-    env_steps: int = 20
-    """Env steps per timed repeat."""
-    updates_per_repeat: int = 5
-    """SAC updates per timed repeat."""
-    latent_buffer: int = 512
-    """Random transitions the latent-model updates sample from."""
-    demo_states: tuple[int, ...] = (100, 1_000, 10_000, 100_000)
-    """Demo-set sizes of the explore section."""
-    loop_task: str = "lift"
-    """Task of the loop section."""
-    loop_preset: str = "cpu"
-    """Preset of the loop section."""
-    loop_steps: int = 300
-    """Env steps per loop run (kept below latent.model_every: one model fit per run)."""
-    loop_demos: str | None = None
-    """Demo file for the loop; default demos/<task>.hdf5, else a few scripted demos."""
-    methods: tuple[str, ...] = METHODS
-    """Methods of the loop section."""
-
-
-QUICK = {
-    "repeats": 3,
-    "env_steps": 3,
-    "updates_per_repeat": 1,
-    "latent_buffer": 64,
-    "loop_task": "fake",
-    "loop_preset": "debug",
-    "loop_steps": 40,
-}
-
-
-def make_settings(quick: bool = False, **given) -> BenchSettings:
-    """Defaults, then the --quick values, then every ``given`` value that is not None."""
-    base = BenchSettings(quick=quick, **(QUICK if quick else {}))
-    s = replace(base, **{k: v for k, v in given.items() if v is not None})
-    if s.threads == 0:
-        s = replace(s, threads=len(os.sched_getaffinity(0)))
-    _check(s)
-    return s
-
-
-def _check(s: BenchSettings) -> None:
-    def known(kind: str, values: Sequence, allowed: Sequence) -> None:
-        bad = [v for v in values if v not in allowed]
-        if bad:
-            raise LatentnnError(f"unknown {kind} {', '.join(map(str, bad))}: use {allowed}")
-
-    known("section", s.sections, SECTIONS)
-    known("preset", [*s.presets, s.explore_preset, s.loop_preset], tuple(PRESETS))
-    known("task", [*s.env_tasks, s.loop_task], tuple(TASKS))
-    known("method", s.methods, METHODS)
-    for name in ("repeats", "threads", "env_steps", "updates_per_repeat", "loop_steps"):
-        if getattr(s, name) < 1:
-            raise LatentnnError(f"bench: {name} must be >= 1, got {getattr(s, name)}")
 
 
 # ---- helpers from benchmarks/ ---------------------------------------------------
@@ -464,6 +390,18 @@ SECTION_FUNCS = {
 }
 
 
+def load_notes(threads: int) -> list[str]:
+    """A warning when other processes were using the CPU as the bench started."""
+    load, cores = os.getloadavg()[0], len(os.sched_getaffinity(0))
+    if load < 0.5:
+        return []
+    hint = " (with more than one torch thread under load, updates can slow many-fold)"
+    return [
+        f"1-min load average {load:.1f} on {cores} cores when the bench started: other "
+        f"processes shared the CPU, so these figures are low" + (hint if threads > 1 else "")
+    ]
+
+
 def run_bench(
     s: BenchSettings, out: Path, command: str, echo: Callable[[str], None] = print
 ) -> list[Figure]:
@@ -477,6 +415,9 @@ def run_bench(
     notes: list[str] = []
     if s.quick:
         notes.append("--quick: tiny repeats and budgets; a smoke test, not figures to report")
+    notes += load_notes(s.threads)
+    for note in notes:
+        echo(f"note: {note}")
     echo(table_header())
     for section in s.sections:
         seen = len(notes)
