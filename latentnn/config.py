@@ -68,6 +68,9 @@ class AgentConfig:
     """Lower bound of the actor's log-std."""
     log_std_max: float = 2.0
     """Upper bound of the actor's log-std."""
+    mlp_bf16: bool = False
+    """With the fast path, also run actor/critic MLPs in bf16 (faster for 1024-wide
+    heads; Q then has ~3 significant digits)."""
     value_clip: bool = False
     """Clip TD targets to [r_live / (1 - gamma), r_done]; set by --method (vc)."""
 

@@ -77,8 +77,13 @@ class SACAgent:
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp()
 
-    def _autocast(self):
-        if self.autocast_dtype is None:
+    def _autocast(self, heads: bool = False):
+        """Autocast for the conv encoder; for the MLP heads only if ``mlp_bf16``.
+
+        fp32 heads by default: a bf16 Q output has ~3 significant digits, i.e.
+        steps of 0.125-0.25 at |Q| ~ 30, the size of the -1 per-step signal.
+        """
+        if self.autocast_dtype is None or (heads and not self.cfg.mlp_bf16):
             return contextlib.nullcontext()
         return torch.autocast(self.device.type, dtype=self.autocast_dtype)
 
@@ -92,7 +97,9 @@ class SACAgent:
         x = torch.as_tensor(obs, device=self.device)[None]
         x = self._prep(center_crop(x, self.crop_size))
         with self._autocast():
-            action, _ = self.actor(self.encoder(x), deterministic=deterministic)
+            feat = self.encoder(x).float()
+        with self._autocast(heads=True):
+            action, _ = self.actor(feat, deterministic=deterministic)
         return action[0].float().cpu().numpy()
 
     # ---- learning -----------------------------------------------------------
@@ -100,7 +107,7 @@ class SACAgent:
         self, reward: torch.Tensor, terminated: torch.Tensor, next_feat: torch.Tensor
     ) -> torch.Tensor:
         """r + gamma (1 - d) (min Q'(o', a') - alpha log pi(a'|o')), clipped (VC)."""
-        with torch.no_grad(), self._autocast():
+        with torch.no_grad(), self._autocast(heads=True):
             next_action, next_logp = self.actor(next_feat)
             tq1, tq2 = self.critic_target(next_feat, next_action)
         soft_v = torch.min(tq1, tq2) - self.alpha.detach() * next_logp
@@ -118,11 +125,12 @@ class SACAgent:
         metrics.update(hook_metrics)
 
         with torch.no_grad(), self._autocast():
-            next_feat = self.encoder(next_obs)
+            next_feat = self.encoder(next_obs).float()
         target = self.td_target(reward, batch.terminated, next_feat)
 
         with self._autocast():
-            feat = self.encoder(obs)
+            feat = self.encoder(obs).float()
+        with self._autocast(heads=True):
             q1, q2 = self.critic(feat, batch.action)
         critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
         self.critic_opt.zero_grad(set_to_none=True)
@@ -144,7 +152,7 @@ class SACAgent:
         return metrics
 
     def _update_actor(self, feat: torch.Tensor) -> dict[str, float]:
-        with self._autocast():
+        with self._autocast(heads=True):
             action, logp = self.actor(feat)
             q1, q2 = self.critic(feat, action)
         actor_loss = (self.alpha.detach() * logp - torch.min(q1, q2)).mean()
