@@ -42,8 +42,8 @@ class EnvConfig:
 class AgentConfig:
     encoder_channels: int = 32
     """Conv channels of the RL encoder (4 layers, 3x3, stride 2, LayerNorm + ReLU)."""
-    encoder_layers: int = 4
-    """Number of stride-2 conv layers in the RL encoder."""
+    encoder_strides: str = "2,2,2,2"
+    """Stride of each RL-encoder conv layer (paper: four stride-2 layers at crop 112)."""
     feature_dim: int = 32
     """RL encoder output (Linear + LayerNorm)."""
     hidden_dim: int = 1024
@@ -92,6 +92,9 @@ class LatentConfig:
     """Dimension of the latent state z."""
     encoder_channels: int = 32
     """Conv channels of the model encoder (3 conv layers with LayerNorm)."""
+    encoder_layernorm: bool = True
+    """LayerNorm after the model encoder's first Linear (keeps its ReLUs alive at lr 4e-3;
+    not in the paper's appendix)."""
     encoder_hidden: int = 32
     """Width of the model encoder's MLP."""
     decoder_hidden: int = 128
@@ -194,6 +197,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env.image_size": 64,
         "env.crop_size": 56,
         "agent.hidden_dim": 256,
+        # four stride-2 layers leave a 2x2 map at crop 56; two keep 9x9 (as at 112)
+        "agent.encoder_strides": "2,2,1,1",
         "latent.decoder_channels": 32,
         "latent.decoder_hidden": 64,
         "latent.dynamics_hidden": 128,
@@ -205,7 +210,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env.image_size": 32,
         "env.crop_size": 28,
         "agent.encoder_channels": 8,
-        "agent.encoder_layers": 2,
+        "agent.encoder_strides": "2,2",
         "agent.feature_dim": 16,
         "agent.hidden_dim": 32,
         "replay.batch_size": 16,
@@ -324,6 +329,7 @@ def validate(cfg: Config) -> None:
         raise LatentnnError(
             f"replay.demo_fraction must be in [0, 1], got {cfg.replay.demo_fraction}"
         )
+    strides(cfg.agent.encoder_strides)
     if not 0.0 < cfg.agent.gamma < 1.0:
         raise LatentnnError(f"agent.gamma must be in (0, 1), got {cfg.agent.gamma}")
     for name, value in (
@@ -338,6 +344,19 @@ def validate(cfg: Config) -> None:
             raise LatentnnError(f"{name} must be >= 1, got {value}")
     if cfg.train.device not in ("auto", "cpu", "cuda"):
         raise LatentnnError(f"train.device must be auto, cpu or cuda, got {cfg.train.device!r}")
+
+
+def strides(text: str) -> tuple[int, ...]:
+    """``"2,2,1,1"`` -> (2, 2, 1, 1)."""
+    try:
+        out = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise LatentnnError(
+            f"encoder strides must be comma-separated integers, got {text!r}"
+        ) from None
+    if not out or any(s not in (1, 2) for s in out):
+        raise LatentnnError(f"encoder strides must each be 1 or 2, got {text!r}")
+    return out
 
 
 def min_demo_per_batch(cfg: Config) -> int:

@@ -20,16 +20,20 @@ def conv_norm_relu(c_in: int, c_out: int, stride: int) -> nn.Sequential:
 class Encoder(nn.Module):
     """uint8-valued float obs [B, 6, S, S] -> feature [B, feature_dim].
 
-    ``num_layers`` stride-2 3x3 convs with LayerNorm + ReLU, then Linear + LayerNorm.
+    One 3x3 conv with LayerNorm + ReLU per entry of ``strides``, then Linear + LayerNorm.
     """
 
     def __init__(
-        self, obs_shape: tuple[int, int, int], channels: int, num_layers: int, feature_dim: int
+        self,
+        obs_shape: tuple[int, int, int],
+        channels: int,
+        strides: tuple[int, ...],
+        feature_dim: int,
     ) -> None:
         super().__init__()
         layers, c = [], obs_shape[0]
-        for _ in range(num_layers):
-            layers.append(conv_norm_relu(c, channels, 2))
+        for stride in strides:
+            layers.append(conv_norm_relu(c, channels, stride))
             c = channels
         self.convs = nn.Sequential(*layers)
         with torch.no_grad():  # infer the flatten size with a dummy pass

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 
 from latentnn.agent.augment import center_crop, random_crop
 from latentnn.agent.networks import Actor, Critic, Encoder
-from latentnn.config import AgentConfig
+from latentnn.config import AgentConfig, strides
 from latentnn.replay import Batch
 
 # (batch) -> (reward [B], metrics); the exploration reward plugs in here
@@ -50,7 +50,7 @@ class SACAgent:
         self.reward_hook = reward_hook
         crop_shape = (obs_shape[0], crop_size, crop_size)
         self.encoder = Encoder(
-            crop_shape, cfg.encoder_channels, cfg.encoder_layers, cfg.feature_dim
+            crop_shape, cfg.encoder_channels, strides(cfg.encoder_strides), cfg.feature_dim
         )
         self.encoder = self.encoder.to(device, memory_format=self.memory_format)
         self.actor = Actor(

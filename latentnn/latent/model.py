@@ -138,8 +138,13 @@ class Encoder(nn.Module):
         with torch.no_grad():  # infer the flatten size instead of hard-coding it
             flat = self.convs(torch.zeros(1, in_channels, crop_size, crop_size)).numel()
         h = cfg.encoder_hidden
+        # LayerNorm after the wide first Linear (fan-in 32 x 23 x 23 at crop 56): at
+        # the paper's lr 4e-3, Adam moves its pre-activations by tens per step and
+        # every ReLU unit died within 15 updates (z constant for all images); with
+        # the norm about half the units stay active whatever the shift.
+        first = [nn.Linear(flat, h)] + ([nn.LayerNorm(h)] if cfg.encoder_layernorm else [])
         self.mlp = nn.Sequential(
-            nn.Linear(flat, h),
+            *first,
             nn.ReLU(),
             nn.Linear(h, h),
             nn.ReLU(),
