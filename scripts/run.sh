@@ -12,4 +12,4 @@ RUN_DIR=${RUN_DIR:-runs/lift-full-seed0}
 resume=()
 [ -d "$RUN_DIR/checkpoint" ] && resume=(--resume)
 .venv/bin/latentnn train --task lift --preset cpu --method full --demos demos/lift.hdf5 \
-  --steps "${STEPS:-3000}" --seed 0 --run-dir "$RUN_DIR" "${resume[@]}" "$@"
+  --steps "${STEPS:-2000}" --seed 0 --run-dir "$RUN_DIR" "${resume[@]}" "$@"
