@@ -298,6 +298,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_flags(p)
     p.set_defaults(func=cmd_sweep)
 
+    p = sub.add_parser(
+        "distance-table",
+        help="the paper's PointMaze distance table: ground truth, pixel, VAE and ADM",
+    )
+    from latentnn.experiments import distance_table
+
+    distance_table.add_arguments(p)
+    p.set_defaults(func=distance_table.run_from_args)
+
     p = sub.add_parser("plot", help="success rate vs env steps per task (PNG + CSV)")
     p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
     p.add_argument("--out", help="default: <runs>/plots")

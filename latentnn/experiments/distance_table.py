@@ -243,10 +243,10 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description="PointMaze distance table (paper Table point_maze)")
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--image-size", type=int, default=32)
+    # at 32 px the ball is under a pixel wide in the top-down view; 64 px shows it
+    p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/distance_table.csv"))
     p.add_argument("--preset", default="cpu")
     p.add_argument("--max-updates", type=int, default=1500)
@@ -258,7 +258,9 @@ def main() -> None:
     p.add_argument(
         "--set", action="append", default=[], help="latent.KEY=VALUE override (repeatable)"
     )
-    args = p.parse_args()
+
+
+def run_from_args(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     overrides = dict(kv.split("=", 1) for kv in args.set)
     rows = distance_table(
@@ -274,6 +276,13 @@ def main() -> None:
         overrides=overrides,
     )
     print(format_table(rows))
+    return 0
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description="PointMaze distance table (paper Table point_maze)")
+    add_arguments(p)
+    run_from_args(p.parse_args())
 
 
 if __name__ == "__main__":
