@@ -1,0 +1,70 @@
+env:
+  task: lift
+  image_size: 64
+  crop_size: 56
+  max_steps: 40
+  r_done: 100.0
+  r_live: -1.0
+  fast_render: true
+agent:
+  encoder_channels: 32
+  encoder_layers: 4
+  feature_dim: 32
+  hidden_dim: 256
+  actor_lr: 0.001
+  critic_lr: 0.001
+  temperature_lr: 0.0001
+  init_temperature: 0.1
+  gamma: 0.99
+  critic_tau: 0.01
+  actor_update_every: 2
+  target_update_every: 2
+  log_std_min: -10.0
+  log_std_max: 2.0
+  mlp_bf16: false
+  value_clip: true
+replay:
+  capacity: 100000
+  batch_size: 128
+  demo_fraction: 0.15
+latent:
+  latent_dim: 16
+  encoder_channels: 32
+  encoder_hidden: 32
+  decoder_hidden: 64
+  decoder_channels: 32
+  dynamics_hidden: 128
+  lr: 0.004
+  batch_size: 128
+  dynamics_weight: 1.0
+  next_recon_weight: 1.0
+  decoder_std: 1.0
+  model_every: 2500
+  max_updates: 1500
+  min_updates: 200
+  eval_every: 100
+  patience: 3
+  min_improvement: 0.01
+  val_fraction: 0.1
+  min_val: 256
+explore:
+  alpha: 0.98
+  bonus: 1.0
+  squared: false
+  cache_latents: true
+train:
+  method: rad+is+vc
+  steps: 20000
+  seed: 1
+  num_seed_steps: 0
+  updates_per_step: 1
+  update_after: 0
+  eval_every: 10
+  num_eval_episodes: 10
+  checkpoint_every: 2000
+  log_every: 250
+  device: auto
+  fast_cpu: true
+  num_threads: 1
+  video_every_evals: 0
+preset: cpu
