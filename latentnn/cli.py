@@ -70,6 +70,10 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rate(x: float) -> str:
+    return "none yet" if x != x else f"{x:.2f}"  # nan: no evaluation ran
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from latentnn.run import build_trainer
 
@@ -81,7 +85,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     state = "interrupted, checkpoint saved" if summary["interrupted"] else "done"
     print(
         f"{state}: {summary['step']} env steps, {summary['episode']} episodes, "
-        f"last eval success rate {summary['last_success_rate']:.2f}, "
+        f"last eval success rate {_rate(summary['last_success_rate'])}, "
         f"{summary['elapsed'] / 60:.1f} min -> {args.run_dir}"
     )
     return 130 if summary["interrupted"] else 0

@@ -228,9 +228,18 @@ class Trainer:
             return
         due = c.last_model_step < 0 or c.step - c.last_model_step >= self.cfg.latent.model_every
         if due:
+            self.logger.message(
+                f"step {c.step}: training the latent model on {len(self.buffer)} transitions"
+            )
             metrics = self.model_stage.fit(self.buffer, self.rng)
             c.last_model_step = c.step
             self.logger.log(metrics, c.step)
+            self.logger.message(
+                f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "
+                f"{metrics.get('model/seconds', 0.0):.0f} s, held-out loss "
+                f"{metrics.get('model/val_loss', float('nan')):.1f}, epsilon "
+                f"{metrics.get('model/epsilon', float('nan')):.3g}"
+            )
 
     def _evaluate(self) -> None:
         c, t_cfg = self.counters, self.cfg.train
