@@ -6,6 +6,7 @@ receives them.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -113,6 +114,15 @@ def build_trainer(
     np.random.seed(seed)
     runtime = make_runtime(cfg.train)
     demos = load_run_demos(cfg, demos_path)
+    (run_dir / "demos.json").write_text(
+        json.dumps(
+            {
+                "demo_file": str(demos_path) if demos_path else None,
+                "num_demos": len(demos),
+                "demo_steps": sum(ep.length for ep in demos),
+            }
+        )
+    )
     env = make_task_env(cfg, seed)
     obs_shape = env.observation_space.shape
     action_dim = env.action_space.shape[0]

@@ -41,6 +41,10 @@ def test_loop_reaches_success_on_fake_env(tmp_path, fake_demos):
     evals = read_csv(tmp_path / "run" / "eval.csv")
     assert [float(r["eval/success_rate"]) for r in evals] == summary["eval_success"]
     assert (tmp_path / "run" / "config.yaml").exists()
+    import json
+
+    demo_info = json.loads((tmp_path / "run" / "demos.json").read_text())
+    assert demo_info["num_demos"] == 5 and demo_info["demo_steps"] == 25
     assert any((tmp_path / "run" / "tb").iterdir())
 
 

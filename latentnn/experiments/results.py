@@ -90,7 +90,12 @@ def load_run(path: Path) -> RunResult | None:
     steps = max([int(float(train[-1]["step"])) if train else 0, *eval_steps.tolist(), 0])
     done = read_json(path / DONE_FILE)
     meta = read_json(path / META_FILE) or {}
-    demo_info = {**(meta.get("demo_info") or {}), **(done or {})}
+    # demos.json: written by every run; sweep metadata and done.json may add to it
+    demo_info = {
+        **(read_json(path / "demos.json") or {}),
+        **(meta.get("demo_info") or {}),
+        **(done or {}),
+    }
     elapsed, estimated = None, False
     if done is not None:
         steps = int(done.get("step", steps))
