@@ -534,4 +534,3 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
         read = list(csv.DictReader(f))
     assert tuple(read[0]) == dt.COLUMNS
     assert float(read[0]["ratio"]) == pytest.approx(0.25)
-
