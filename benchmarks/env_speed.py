@@ -16,7 +16,6 @@ rendering (shadows, reflections and anti-aliasing on).
 from __future__ import annotations
 
 import argparse
-import csv
 import statistics
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from latentnn.envs import make_env
+from latentnn.experiments.bench_output import write_dict_rows
 
 MODES = {
     "fast": dict(shadows=False, reflections=False, antialias=False),
@@ -83,11 +83,7 @@ def main() -> None:
                 row = measure(task, size, mode, args.steps, args.repeats)
                 print(", ".join(f"{k}={v}" for k, v in row.items()), flush=True)
                 rows.append(row)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_dict_rows(args.out, rows)
     print(f"wrote {args.out}")
 
 

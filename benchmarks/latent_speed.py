@@ -12,7 +12,6 @@ without channels_last; also how far bf16's loss and gradient are from fp32's.
 from __future__ import annotations
 
 import argparse
-import csv
 import platform
 import statistics
 import sys
@@ -25,6 +24,7 @@ import torch
 
 from latentnn.config import LatentConfig, make_config
 from latentnn.demos.episode import Episode
+from latentnn.experiments.bench_output import write_dict_rows
 from latentnn.latent.model import LatentModel
 from latentnn.latent.trainer import ModelTrainer
 from latentnn.replay import ReplayBuffer
@@ -145,11 +145,7 @@ def main() -> None:
                 row["bf16_loss_rel_err"], row["bf16_grad_cos"] = rel, cos
         print(f"{name:20s} bf16 vs fp32: loss rel err {rel:.2e}, grad cosine {cos:.4f}")
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out.with_suffix(".csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_dict_rows(out.with_suffix(".csv"), rows)
     with open(out.with_suffix(".md"), "w") as f:
         f.write("# Latent-model update time\n\n")
         f.write(f"Command: `nice .venv/bin/python {' '.join(sys.argv)}`\n\n")

@@ -12,7 +12,6 @@ renders every step; a small ``--image-size`` keeps that cheap), and writes
 from __future__ import annotations
 
 import argparse
-import csv
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 
 from latentnn.demos.scripted import make_scripted_policy
 from latentnn.envs import make_env
+from latentnn.experiments.bench_output import write_dict_rows
 
 TASKS = ("lift", "door", "stack", "move_can")
 #: demos per task in the paper (DESIGN.md), used for the total-steps column
@@ -73,11 +73,7 @@ def main() -> None:
         row = run_task(task, args.episodes, args.image_size)
         print(", ".join(f"{k}={v}" for k, v in row.items()), flush=True)
         rows.append(row)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_dict_rows(args.out, rows)
     print(f"wrote {args.out}")
 
 

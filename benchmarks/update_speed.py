@@ -9,7 +9,6 @@ benchmarks/results/update_speed.{csv,md}. Run it on an otherwise idle machine.
 from __future__ import annotations
 
 import argparse
-import csv
 import platform
 import sys
 import time
@@ -20,6 +19,7 @@ import torch
 
 from latentnn.agent.sac import SACAgent
 from latentnn.config import make_config, value_bounds
+from latentnn.experiments.bench_output import write_dict_rows
 from latentnn.replay import ReplayBuffer
 from latentnn.runtime import cpu_supports_bf16
 
@@ -84,11 +84,7 @@ def main() -> None:
             }
             rows.append(row)
             print(row, flush=True)
-    OUT.mkdir(exist_ok=True)
-    with (OUT / "update_speed.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_dict_rows(OUT / "update_speed.csv", rows)
     lines = [
         "# SAC update speed",
         "",

@@ -93,7 +93,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from latentnn.checkpoint import find_checkpoint, load_state
-    from latentnn.run import load_run_config, make_task_env
+    from latentnn.run import load_run_config, make_agent, make_task_env
+    from latentnn.runtime import make_runtime
     from latentnn.train import EVAL_SEED_BASE, evaluate
 
     run_dir = Path(args.run_dir)
@@ -101,22 +102,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     ckpt = find_checkpoint(run_dir)
     if ckpt is None:
         raise LatentnnError(f"{run_dir} has no checkpoint to evaluate")
-    from latentnn.agent.sac import SACAgent
-    from latentnn.config import value_bounds
-    from latentnn.runtime import make_runtime
-
     state = load_state(ckpt)
-    runtime = make_runtime(cfg.train)
     env = make_task_env(cfg, cfg.train.seed)
-    agent = SACAgent(
-        cfg.agent,
-        env.observation_space.shape,
-        env.action_space.shape[0],
-        cfg.env.crop_size,
-        value_bounds(cfg),
-        runtime.device,
-        autocast_dtype=runtime.autocast_dtype,
-        channels_last=runtime.channels_last,
+    agent = make_agent(
+        cfg, env.observation_space.shape, env.action_space.shape[0], make_runtime(cfg.train)
     )
     agent.load_state_dict(state["agent"])
     video = Path(args.video) if args.video else None

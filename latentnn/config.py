@@ -9,7 +9,6 @@ is validated before a run starts and saved to the run folder.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -357,10 +356,6 @@ def strides(text: str) -> tuple[int, ...]:
     if not out or any(s not in (1, 2) for s in out):
         raise LatentnnError(f"encoder strides must each be 1 or 2, got {text!r}")
     return out
-
-
-def min_demo_per_batch(cfg: Config) -> int:
-    return math.ceil(cfg.replay.demo_fraction * cfg.replay.batch_size - 1e-9)
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

@@ -37,6 +37,7 @@ class Logger:
             mininterval=2.0,
         )
         self._postfix: dict[str, str] = {}
+        self._headers: dict[Path, list[str]] = {}  # CSV headers, read once per file
 
     def truncate_after(self, step: int) -> None:
         """Drop CSV rows with ``step`` greater than ``step`` (resume)."""
@@ -63,21 +64,23 @@ class Logger:
             self._append_csv(self.run_dir / f"{name}.csv", {"step": step, **row})
 
     def _append_csv(self, path: Path, row: dict[str, float]) -> None:
-        if path.exists():
+        header = self._headers.get(path)
+        if header is None and path.exists():  # first write of this session (resume)
             with path.open(newline="") as f:
                 header = next(csv.reader(f), [])
-            if set(row) - set(header):  # a new key appeared: rewrite with a wider header
-                with path.open(newline="") as f:
-                    old = list(csv.DictReader(f))
-                header = header + [k for k in row if k not in header]
-                with path.open("w", newline="") as f:
-                    w = csv.DictWriter(f, fieldnames=header)
-                    w.writeheader()
-                    w.writerows(old)
-        else:
+        if header is None:
             header = list(row)
             with path.open("w", newline="") as f:
                 csv.writer(f).writerow(header)
+        elif set(row) - set(header):  # a new key appeared: rewrite with a wider header
+            with path.open(newline="") as f:
+                old = list(csv.DictReader(f))
+            header = header + [k for k in row if k not in header]
+            with path.open("w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=header)
+                w.writeheader()
+                w.writerows(old)
+        self._headers[path] = header
         with path.open("a", newline="") as f:
             csv.DictWriter(f, fieldnames=header).writerow(row)
 

@@ -87,6 +87,23 @@ def build_model_stage(cfg: Config, demos, obs_shape, runtime: Runtime):
     return LatentStage(cfg, demos, obs_shape, runtime)
 
 
+def make_agent(cfg: Config, obs_shape, action_dim: int, runtime: Runtime, reward_hook=None):
+    """The SAC agent of a run (value clipping per method, the runtime's fast path)."""
+    from latentnn.agent.sac import SACAgent, identity_reward
+
+    return SACAgent(
+        cfg.agent,
+        obs_shape,
+        action_dim,
+        cfg.env.crop_size,
+        value_bounds(cfg) if cfg.agent.value_clip else None,
+        runtime.device,
+        autocast_dtype=runtime.autocast_dtype,
+        channels_last=runtime.channels_last,
+        reward_hook=reward_hook or identity_reward,
+    )
+
+
 def build_trainer(
     cfg: Config, demos_path: Path | None, run_dir: Path, resume: bool = False, progress: bool = True
 ) -> Trainer:
@@ -130,18 +147,8 @@ def build_trainer(
     model_stage = (
         build_model_stage(cfg, demos, obs_shape, runtime) if use_exploration(cfg) else None
     )
-    from latentnn.agent.sac import SACAgent, identity_reward
-
-    agent = SACAgent(
-        cfg.agent,
-        obs_shape,
-        action_dim,
-        cfg.env.crop_size,
-        value_bounds(cfg) if cfg.agent.value_clip else None,
-        runtime.device,
-        autocast_dtype=runtime.autocast_dtype,
-        channels_last=runtime.channels_last,
-        reward_hook=model_stage.reward if model_stage else identity_reward,
+    agent = make_agent(
+        cfg, obs_shape, action_dim, runtime, model_stage.reward if model_stage else None
     )
     logger = Logger(run_dir, cfg.train.steps, progress=progress)
     trainer = Trainer(cfg, env, agent, buffer, logger, run_dir, model_stage)

@@ -103,6 +103,16 @@ def write_csv(path: Path, figures: Sequence[Figure]) -> None:
             w.writerow(row)
 
 
+def write_dict_rows(path: Path, rows: Sequence[dict]) -> None:
+    """CSV of dict rows (header from the first row's keys); creates the folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
 def machine_lines(threads: int) -> list[str]:
     cuda = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
     return [
