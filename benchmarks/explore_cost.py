@@ -157,17 +157,26 @@ def main() -> None:
         "sample-time encoding (tests/test_latent.py::test_cached_reward_equals_sample_time_reward)"
         " and is never more expensive: a slot is encoded at most once per model version.",
         "",
-        "## Nearest neighbour (exact, B = 128, d = 16, float32) vs demo states",
+        "## Nearest neighbour (exact, d = 16, float32) vs demo states",
         "",
-        "| demo states | ms per batch (median) | min | max | % of SAC update (min) |",
-        "|---|---|---|---|---|",
+        "The cache also keeps each slot's nearest demo state, so the search runs only on "
+        "the batch's stale rows: with a full 100k-transition buffer that is "
+        "{k} rows per update on average over a phase (distinct slots / updates).",
+        "",
+        "| demo states | B = 128, ms (median) | min | max | % of SAC update (min) "
+        "| cached: B = {k}, ms (min) | % of SAC update |",
+        "|---|---|---|---|---|---|---|",
     ]
+    k = int(np.ceil(distinct_slots_per_phase(100_000, updates, b, num_demo, 0.15) / updates))
+    lines = [line.replace("{k}", str(k)) for line in lines]
     q = torch.randn(b, cfg.latent.latent_dim, generator=g)
     for n in (100, 1_000, 10_000, 100_000):
         idx = DemoIndex.from_latents([torch.randn(n, cfg.latent.latent_dim, generator=g)])
         t = timeit(lambda idx=idx: idx.nearest(q), args.repeats)
+        tk = timeit(lambda idx=idx: idx.nearest(q[:k]), args.repeats)
         lines.append(
-            f"| {n:,} | {t[0]:.2f} | {t[1]:.2f} | {t[2]:.2f} | {100 * t[1] / sac_ms:.1f}% |"
+            f"| {n:,} | {t[0]:.2f} | {t[1]:.2f} | {t[2]:.2f} | {100 * t[1] / sac_ms:.1f}% "
+            f"| {tk[1]:.2f} | {100 * tk[1] / sac_ms:.1f}% |"
         )
     text = "\n".join(lines) + "\n"
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

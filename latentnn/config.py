@@ -45,6 +45,13 @@ class AgentConfig:
     """Stride of each RL-encoder conv layer (paper: four stride-2 layers at crop 112)."""
     feature_dim: int = 32
     """RL encoder output (Linear + LayerNorm)."""
+    feature_tanh: bool = True
+    """tanh after the encoder's LayerNorm, bounding the features (as in RAD and DrQ-v2)."""
+    target_encoder: bool = True
+    """Compute TD targets with a Polyak-averaged copy of the encoder (RAD); False reuses
+    the online encoder (DrQ-v2). Same cost per update: o' is encoded once either way."""
+    encoder_tau: float = 0.05
+    """Polyak rate of the target encoder."""
     hidden_dim: int = 1024
     """Width of the two hidden layers of actor and critics."""
     actor_lr: float = 1e-3
@@ -58,7 +65,7 @@ class AgentConfig:
     gamma: float = 0.99
     """Discount factor."""
     critic_tau: float = 0.01
-    """Polyak rate of the target critic heads (the target reuses the online encoder)."""
+    """Polyak rate of the target critic heads."""
     actor_update_every: int = 2
     """Update the actor and temperature every this many critic updates."""
     target_update_every: int = 2
@@ -201,8 +208,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "latent.decoder_channels": 32,
         "latent.decoder_hidden": 64,
         "latent.dynamics_hidden": 128,
-        "latent.model_every": 2500,
-        "latent.max_updates": 1500,
+        # the paper's 5000-step schedule; 1000 updates cap a phase at ~3 min idle
+        # (a model update is 5-6 SAC updates here), so a 10k-step run spends ~6 min
+        # on the model instead of ~25 with 2500 / 1500
+        "latent.model_every": 5000,
+        "latent.max_updates": 1000,
         "replay.capacity": 100_000,
     },
     "debug": {

@@ -11,11 +11,12 @@ with (i*, t*) the nearest demo observation under ADM. The reward depends on the
 Encoding o' is the expensive part. Measured at the cpu-preset size (64 px, crop
 56, batch 128, 2 shared cores, low load): encoding 128 o' takes 29-34 ms, about
 as long as a whole cpu-preset SAC update (32-38 ms, bf16 + channels_last), while
-the nearest-neighbour search over 1k demo states takes 0.15 ms. So latents of o'
-are cached per replay slot (keyed by ``Batch.index``) and encoded lazily: a slot
-is re-encoded only when the model changed since it was cached
-(``on_model_update`` bumps a version) or its frame changed (the ring overwrote
-it; detected with an exact 64-bit fingerprint of the frame). A batch whose slots
+the nearest-neighbour search over 1k demo states takes 0.15 ms (but ~14 ms over
+100k). So the latent of o' and its nearest demo state are cached per replay slot
+(keyed by ``Batch.index``) and computed lazily: a slot is recomputed only when
+the model changed since it was cached (``on_model_update`` bumps a version) or
+its frame changed (the ring overwrote it; detected with an exact 64-bit
+fingerprint of the frame). A batch whose slots
 are all cached costs 0.6-0.7 ms; over a 2500-update model phase the amortised
 cost is 0.75 ms (2k transitions in the buffer) to 8.9 ms (100k) per update,
 against 34 ms for sample-time encoding. Every frame is encoded at most once per
@@ -74,18 +75,26 @@ class FrameFingerprint:
         return (flat * self.weights).sum(-1)
 
 
-class SlotLatentCache:
-    """Latent of o' per replay slot of o, valid for one model version.
+class SlotCache:
+    """Per replay slot of o: the latent of o' and its nearest demo state, valid for
+    one model version.
 
-    latents float32 [S, d], version int64 [S] (-1 = never filled), fingerprint
-    int64 [S]; grown on demand, so it needs no buffer size.
+    latents float32 [S, d], dist float32 [S], t_star / T_star int64 [S], version
+    int64 [S] (-1 = never filled), fingerprint int64 [S]; grown on demand, so it
+    needs no buffer size. The nearest-neighbour result depends only on the latent
+    and the demo index, which change together with the model version, so caching
+    it is exact and the search runs once per slot and version.
     """
+
+    FIELDS = ("latents", "dist", "t_star", "T_star")
 
     def __init__(self, latent_dim: int, device: torch.device) -> None:
         self.device = device
-        self.latent_dim = latent_dim
         self.version = 0
         self.latents = torch.zeros(0, latent_dim, device=device)
+        self.dist = torch.zeros(0, device=device)
+        self.t_star = torch.zeros(0, dtype=torch.long, device=device)
+        self.T_star = torch.zeros(0, dtype=torch.long, device=device)
         self.slot_version = torch.zeros(0, dtype=torch.long, device=device)
         self.fingerprint = torch.zeros(0, dtype=torch.long, device=device)
         self._fp: FrameFingerprint | None = None
@@ -93,23 +102,27 @@ class SlotLatentCache:
         self.misses = 0
 
     def invalidate(self) -> None:
-        """The encoder changed: every cached latent is stale (hit counters restart)."""
+        """The encoder changed: every cached entry is stale (hit counters restart)."""
         self.version += 1
         self.hits = self.misses = 0
 
     def _grow(self, size: int) -> None:
-        old = self.latents.shape[0]
+        old = self.slot_version.shape[0]
         if size <= old:
             return
-        new = max(size, 2 * old, 1024)
-        pad = new - old
-        self.latents = torch.cat([self.latents, self.latents.new_zeros(pad, self.latent_dim)])
-        self.slot_version = torch.cat([self.slot_version, self.slot_version.new_full((pad,), -1)])
-        self.fingerprint = torch.cat([self.fingerprint, self.fingerprint.new_zeros(pad)])
+        pad = max(size, 2 * old, 1024) - old
 
-    def lookup(self, slots: torch.Tensor, next_obs: torch.Tensor, encode) -> torch.Tensor:
-        """Latents [B, d] of ``next_obs`` (uint8 [B, 6, H, W]) of transitions at ``slots``
-        (int64 [B]); ``encode(obs_u8) -> [n, d]`` is called on the stale rows only."""
+        def grow(t: torch.Tensor, fill: float) -> torch.Tensor:
+            return torch.cat([t, t.new_full((pad, *t.shape[1:]), fill)])
+
+        for name in (*self.FIELDS, "fingerprint"):
+            setattr(self, name, grow(getattr(self, name), 0))
+        self.slot_version = grow(self.slot_version, -1)
+
+    def lookup(self, slots: torch.Tensor, next_obs: torch.Tensor, compute) -> tuple:
+        """(latents [B, d], dist [B], t_star [B], T_star [B]) for ``next_obs`` (uint8
+        [B, 6, H, W]) of transitions at ``slots`` (int64 [B]); ``compute(obs_u8)``
+        returns that tuple for the stale rows only and is called on those alone."""
         if self._fp is None:
             self._fp = FrameFingerprint(next_obs[0].numel(), self.device)
         slots = slots.to(self.device)
@@ -121,10 +134,11 @@ class SlotLatentCache:
         self.misses += int(stale.numel())
         if stale.numel():
             rows = slots[stale]
-            self.latents[rows] = encode(next_obs[stale])
+            for name, value in zip(self.FIELDS, compute(next_obs[stale])):
+                getattr(self, name)[rows] = value
             self.fingerprint[rows] = fp[stale]
             self.slot_version[rows] = self.version
-        return self.latents[slots]
+        return tuple(getattr(self, name)[slots] for name in self.FIELDS)
 
 
 class ExplorationReward:
@@ -153,24 +167,28 @@ class ExplorationReward:
         self.cfg = cfg
         self.crop_size = int(crop_size)
         self.use_cache = cfg.cache_latents if cache is None else bool(cache)
-        self.cache = SlotLatentCache(model.latent_dim, index.device)
+        self.cache = SlotCache(model.latent_dim, index.device)
 
     def _encode(self, obs_u8: torch.Tensor) -> torch.Tensor:
         # float32 regardless of an enclosing autocast: the demo latents are float32
         with torch.autocast(obs_u8.device.type, enabled=False):
             return self.model.embed(obs_u8.to(self.index.device))
 
+    def _match(self, obs_u8: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        z = self._encode(obs_u8)
+        return (z, *self.index.nearest(z))
+
     @torch.no_grad()
-    def next_latents(self, batch: Batch) -> torch.Tensor:
-        """ADM embedding of each o' in the batch with the current encoder -> [B, d]."""
+    def match(self, batch: Batch) -> tuple[torch.Tensor, ...]:
+        """For each o' of the batch, with the current encoder: (latent [B, d], ADM to the
+        nearest demo state [B], its t* [B], its demo's T* [B])."""
         if self.use_cache:
-            return self.cache.lookup(batch.index, batch.next_obs, self._encode)
-        return self._encode(batch.next_obs)
+            return self.cache.lookup(batch.index, batch.next_obs, self._match)
+        return self._match(batch.next_obs)
 
     @torch.no_grad()
     def __call__(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        z = self.next_latents(batch)
-        dist, t_star, T_star = self.index.nearest(z)
+        _, dist, t_star, T_star = self.match(batch)
         dev = batch.reward.device
         reward, extra = dense_reward(
             batch.reward.to(dist.device),
@@ -196,6 +214,6 @@ class ExplorationReward:
         return reward.to(dev), metrics
 
     def on_model_update(self) -> None:
-        """Re-encode the demos (new latents and epsilon) and drop cached o' latents."""
+        """Re-encode the demos (new latents and epsilon) and drop cached entries."""
         self.index.refresh()
         self.cache.invalidate()

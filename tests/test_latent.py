@@ -430,10 +430,14 @@ def test_cache_follows_model_updates_and_overwrites():
     hook = ExplorationReward(model, index, ExploreConfig(alpha=0.9), 8, cache=True)
     batch = make_batch([(2.0, 0.2), (9.0, 9.0)], [0, 0], [-1, -1], index=[7, 3])
     model.calls = 0
+    searched = []
+    nearest = index.nearest
+    index.nearest = lambda z: searched.append(len(z)) or nearest(z)
     r1, _ = hook(batch)
     assert model.calls == 2 and r1[0].item() == pytest.approx(-1 + 0.81)
-    r2, m = hook(batch)  # same slots, same frames, same model: no encoding
+    r2, m = hook(batch)  # same slots, same frames, same model: no encoding, no search
     assert model.calls == 2 and torch.equal(r1, r2) and m["explore/cache_hit_rate"] == 0.5
+    assert searched == [2]
     # the encoder changes: on_model_update re-encodes the demos and drops the cache
     model.offset = 5.0
     hook.on_model_update()

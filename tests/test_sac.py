@@ -48,15 +48,32 @@ def test_one_update_changes_nets_and_moves_targets_by_tau(rng):
     agent = make_agent(cfg)
     buf = fake_buffer(cfg)
     before = {n: params(getattr(agent, n)) for n in ("encoder", "actor", "critic")}
-    target_before = params(agent.critic_target)
+    targets = {"critic": "critic_target", "encoder": "encoder_target"}
+    target_before = {n: params(getattr(agent, t)) for n, t in targets.items()}
     metrics = agent.update(buf.sample(16, 0.15, rng), step=1)
     for name, old in before.items():
         new = params(getattr(agent, name))
         assert any(not torch.equal(a, b) for a, b in zip(old, new)), f"{name} did not change"
-    tau = cfg.agent.critic_tau
-    for tb, ta, p in zip(target_before, params(agent.critic_target), params(agent.critic)):
-        assert torch.allclose(ta, tb + tau * (p - tb), atol=1e-6)
-    assert {"critic_loss", "actor_loss", "alpha", "entropy"} <= set(metrics)
+    taus = {"critic": cfg.agent.critic_tau, "encoder": cfg.agent.encoder_tau}
+    for name, target in targets.items():
+        online = params(getattr(agent, name))
+        for tb, ta, p in zip(target_before[name], params(getattr(agent, target)), online):
+            assert torch.allclose(ta, tb + taus[name] * (p - tb), atol=1e-6)
+    assert {"critic_loss", "actor_loss", "alpha", "entropy", "q_demo", "q_online"} <= set(metrics)
+
+
+def test_td_target_uses_the_target_encoder(rng):
+    agent = make_agent(debug_config())
+    batch = fake_buffer(debug_config()).sample(16, 0.15, rng)
+    with torch.no_grad():  # move the online encoder far from its target
+        for p in agent.encoder.parameters():
+            p.add_(torch.randn_like(p))
+    outputs, seen = [], []
+    agent.encoder_target.register_forward_hook(lambda m, i, out: outputs.append(out))
+    agent.td_target = lambda r, d, feat: seen.append(feat) or r
+    agent.update(batch, step=0)
+    assert len(outputs) == 1 and torch.equal(seen[0], outputs[0].float())
+    assert seen[0].abs().max() <= 1.0  # tanh-bounded features
 
 
 def test_actor_loss_does_not_train_encoder(rng):

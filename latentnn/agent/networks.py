@@ -20,7 +20,8 @@ def conv_norm_relu(c_in: int, c_out: int, stride: int) -> nn.Sequential:
 class Encoder(nn.Module):
     """uint8-valued float obs [B, 6, S, S] -> feature [B, feature_dim].
 
-    One 3x3 conv with LayerNorm + ReLU per entry of ``strides``, then Linear + LayerNorm.
+    One 3x3 conv with LayerNorm + ReLU per entry of ``strides``, then Linear +
+    LayerNorm (+ tanh when ``tanh``).
     """
 
     def __init__(
@@ -29,6 +30,7 @@ class Encoder(nn.Module):
         channels: int,
         strides: tuple[int, ...],
         feature_dim: int,
+        tanh: bool = True,
     ) -> None:
         super().__init__()
         layers, c = [], obs_shape[0]
@@ -38,7 +40,8 @@ class Encoder(nn.Module):
         self.convs = nn.Sequential(*layers)
         with torch.no_grad():  # infer the flatten size with a dummy pass
             n_flat = self.convs(torch.zeros(1, *obs_shape)).numel()
-        self.head = nn.Sequential(nn.Linear(n_flat, feature_dim), nn.LayerNorm(feature_dim))
+        head = [nn.Linear(n_flat, feature_dim), nn.LayerNorm(feature_dim)]
+        self.head = nn.Sequential(*head, nn.Tanh()) if tanh else nn.Sequential(*head)
         self.feature_dim = feature_dim
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:

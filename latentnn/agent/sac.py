@@ -50,15 +50,23 @@ class SACAgent:
         self.reward_hook = reward_hook
         crop_shape = (obs_shape[0], crop_size, crop_size)
         self.encoder = Encoder(
-            crop_shape, cfg.encoder_channels, strides(cfg.encoder_strides), cfg.feature_dim
+            crop_shape,
+            cfg.encoder_channels,
+            strides(cfg.encoder_strides),
+            cfg.feature_dim,
+            cfg.feature_tanh,
         )
         self.encoder = self.encoder.to(device, memory_format=self.memory_format)
+        # Without a slow target encoder, every encoder step moves the TD target
+        # too; on Lift that let Q of never-successful states climb to +70 (the
+        # value of a state one step from success) in 2k steps.
+        self.encoder_target = (
+            copy.deepcopy(self.encoder).requires_grad_(False) if cfg.target_encoder else None
+        )
         self.actor = Actor(
             cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max
         ).to(device)
         self.critic = Critic(cfg.feature_dim, action_dim, cfg.hidden_dim).to(device)
-        # The target reuses the online encoder (DrQ-v2): it saves one encoder
-        # pass per update, and only the Q heads need the slow-moving target.
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(
             np.log(cfg.init_temperature), device=device, requires_grad=True
@@ -124,8 +132,9 @@ class SACAgent:
         reward, hook_metrics = self.reward_hook(batch)
         metrics.update(hook_metrics)
 
+        target_encoder = self.encoder_target or self.encoder
         with torch.no_grad(), self._autocast():
-            next_feat = self.encoder(next_obs).float()
+            next_feat = target_encoder(next_obs).float()
         target = self.td_target(reward, batch.terminated, next_feat)
 
         with self._autocast():
@@ -142,12 +151,18 @@ class SACAgent:
             target_mean=target.mean().item(),
             reward_mean=reward.mean().item(),
         )
+        # Q on demo vs online transitions: online Q far above the online returns
+        # is the overestimation that stalls learning from demonstrations
+        with torch.no_grad():
+            for name, mask in (("q_demo", batch.is_demo), ("q_online", ~batch.is_demo)):
+                if mask.any():
+                    metrics[name] = q1.detach()[mask].mean().item()
 
         if self.num_updates % self.cfg.actor_update_every == 0:
             # detach so the actor loss does not train the encoder (RAD / SAC-AE)
             metrics.update(self._update_actor(feat.detach()))
         if self.num_updates % self.cfg.target_update_every == 0:
-            self._soft_update(self.cfg.critic_tau)
+            self._soft_update()
         self.num_updates += 1
         return metrics
 
@@ -173,9 +188,13 @@ class SACAgent:
         }
 
     @torch.no_grad()
-    def _soft_update(self, tau: float) -> None:
-        for p, tp in zip(self.critic.parameters(), self.critic_target.parameters()):
-            tp.lerp_(p, tau)
+    def _soft_update(self) -> None:
+        pairs = [(self.critic, self.critic_target, self.cfg.critic_tau)]
+        if self.encoder_target is not None:
+            pairs.append((self.encoder, self.encoder_target, self.cfg.encoder_tau))
+        for net, target, tau in pairs:
+            for p, tp in zip(net.parameters(), target.parameters()):
+                tp.lerp_(p, tau)
 
     # ---- checkpointing --------------------------------------------------------
     def state_dict(self) -> dict:
@@ -184,6 +203,9 @@ class SACAgent:
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),
             "critic_target": self.critic_target.state_dict(),
+            "encoder_target": (
+                None if self.encoder_target is None else self.encoder_target.state_dict()
+            ),
             "log_alpha": self.log_alpha.detach().cpu(),
             "critic_opt": self.critic_opt.state_dict(),
             "actor_opt": self.actor_opt.state_dict(),
@@ -194,6 +216,8 @@ class SACAgent:
     def load_state_dict(self, state: dict) -> None:
         for name in ("encoder", "actor", "critic", "critic_target"):
             getattr(self, name).load_state_dict(state[name])
+        if self.encoder_target is not None:
+            self.encoder_target.load_state_dict(state["encoder_target"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         for name in ("critic_opt", "actor_opt", "alpha_opt"):
