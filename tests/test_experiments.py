@@ -270,6 +270,9 @@ def test_steps_to_first_success_and_convergence():
     curve = [0.0, 0.0, 0.3, 0.8, 0.9, 0.6, 0.8, 1.0]
     assert stats.steps_to_first_success(steps, curve) == 300
     assert math.isnan(stats.steps_to_first_success(steps, np.zeros(8)))
+    assert stats.steps_to_threshold(steps, curve) == 400  # first eval >= 0.8
+    assert stats.steps_to_threshold(steps, curve, 0.9) == 500
+    assert math.isnan(stats.steps_to_threshold(steps, [0.5] * 8))
     # 0.6 at step 600 breaks the first stretch; from 700 on only 2 evals remain (< 3)
     assert math.isnan(stats.steps_to_convergence(steps, curve))
     assert stats.steps_to_convergence(steps, curve, min_evals=2) == 700
@@ -362,9 +365,11 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
 
     rep = build_report(root, num_bootstrap=300)
     final = {(r["task"], r["method"]): r for r in rep["final_success"]}
+    # a run's final success: mean of its last 3 evals, e.g. (0.9 + 0.9 + 1.0) / 3
+    full_finals = [(1.8 + f) / 3 for f in (1.0, 0.9, 0.8)]
     assert final["lift", "full"]["mean"] == pytest.approx(0.9)
-    assert final["lift", "full"]["std"] == pytest.approx(np.std([1.0, 0.9, 0.8]))
-    assert final["lift", "rad"]["mean"] == pytest.approx(0.2)  # unfinished runs left out
+    assert final["lift", "full"]["std"] == pytest.approx(np.std(full_finals))
+    assert final["lift", "rad"]["mean"] == pytest.approx(0.1)  # unfinished runs left out
     assert (final["lift", "rad"]["n_finished"], final["lift", "rad"]["n_runs"]) == (3, 5)
     agg = {r["method"]: r for r in rep["aggregate"]}
     assert agg["full"]["mean"] == pytest.approx(0.9) and agg["full"]["n_runs"] == 6
@@ -376,6 +381,8 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
     # full: first success at 200 (0.5), converged from 300 (0.9 0.9 >=0.8 to the end)
     assert eff["lift", "full"]["first_success"] == "200 ± 0 (3/3)"
     assert eff["lift", "full"]["convergence"] == "300 ± 0 (3/3)"
+    assert eff["lift", "full"]["first_80"] == "300 ± 0 (3/3)"
+    assert eff["lift", "rad"]["first_80"] == "not reached (0/3)"
     assert eff["lift", "rad"]["first_success"] == "400 ± 0 (3/3)"
     assert eff["lift", "rad"]["convergence"] == "not reached (0/3)"
     assert eff["lift", "full"]["wall_clock_min"] == "10.0 ± 0.0"
@@ -383,8 +390,8 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
 
     md = rep["markdown"]
     assert "14 runs: 12 finished, 1 unfinished, 1 crashed" in md
-    assert "| lift | full | 3/3 | 0.90 ± 0.08 |" in md
-    assert "| lift | rad | 3/5 | 0.20 ± 0.08 |" in md
+    assert "| lift | full | 3/3 | 0.90 ± 0.03 |" in md
+    assert "| lift | rad | 3/5 | 0.10 ± 0.03 |" in md
     assert "full > rad | 1.00 [1.00, 1.00] | 2 |" in md
     assert "| 200/500 | 0.50 |" in md and "RuntimeError: boom" in md
 

@@ -3,7 +3,7 @@ of improvement of ``full``, and a sample-efficiency table like the paper's real-
 
 Statistics use finished runs only (``done.json`` or a train.csv at the budget);
 unfinished and crashed runs are listed, and every run is in ``runs.csv``.
-A run's final success is the success rate of its last evaluation. Writes
+A run's final success is the mean success rate of its last 3 evaluations. Writes
 ``report.md``, ``runs.csv``, ``final_success.csv``, ``aggregate.csv``,
 ``improvement.csv`` and ``efficiency.csv``.
 """
@@ -21,7 +21,7 @@ import numpy as np
 
 from latentnn.errors import LatentnnError
 from latentnn.experiments import stats
-from latentnn.experiments.results import RunResult, group, load_runs, method_order
+from latentnn.experiments.results import FINAL_EVALS, RunResult, group, load_runs, method_order
 from latentnn.experiments.runner import ERROR_FILE
 
 BASELINE_TARGET = "full"
@@ -76,6 +76,7 @@ def run_rows(runs: list[RunResult]) -> list[dict[str, Any]]:
                 "budget": r.budget,
                 "final_success": r.final_success,
                 "first_success_step": stats.steps_to_first_success(r.eval_steps, r.eval_success),
+                "first_80_step": stats.steps_to_threshold(r.eval_steps, r.eval_success),
                 "convergence_step": stats.steps_to_convergence(r.eval_steps, r.eval_success),
                 "elapsed_s": r.elapsed,
                 "elapsed_estimated": r.elapsed_estimated,
@@ -127,6 +128,7 @@ def build_report(runs_dir: Path, num_bootstrap: int = 2000, seed: int = 0) -> di
             )
             first = [stats.steps_to_first_success(r.eval_steps, r.eval_success) for r in fin]
             conv = [stats.steps_to_convergence(r.eval_steps, r.eval_success) for r in fin]
+            to80 = [stats.steps_to_threshold(r.eval_steps, r.eval_success) for r in fin]
             wall = [r.elapsed for r in fin if r.elapsed is not None]
             eff_rows.append(
                 {
@@ -136,6 +138,7 @@ def build_report(runs_dir: Path, num_bootstrap: int = 2000, seed: int = 0) -> di
                     "demo_steps": _counts([r.demo_steps for r in all_runs]),
                     "n_finished": len(fin),
                     "first_success": _reached(first) if fin else "-",
+                    "first_80": _reached(to80) if fin else "-",
                     "convergence": _reached(conv) if fin else "-",
                     "wall_clock_min": _pm([w / 60 for w in wall], 1) if wall else "-",
                     "wall_clock_estimated": any(r.elapsed_estimated for r in fin),
@@ -204,7 +207,8 @@ def _markdown(
         "",
         f"{time.strftime('%Y-%m-%d %H:%M')}; {len(runs)} runs: {n_done} finished, "
         f"{len(runs) - n_done - n_crash} unfinished, {n_crash} crashed. Statistics use the "
-        "finished runs; a run's final success is the success rate of its last evaluation.",
+        f"finished runs; a run's final success is the mean success rate of its last {FINAL_EVALS} "
+        "evaluations.",
         "",
         "## Final success rate",
         "",
@@ -259,9 +263,10 @@ def _markdown(
         "",
         "As the paper's real-robot table. Steps: mean ± std over the finished runs that "
         "reached it (reached / finished). First success: first evaluation with success "
-        "rate > 0. Convergence: first evaluation from which every later evaluation has "
-        "success rate >= 0.8, with at least 3 of them. Wall-clock: minutes per run "
-        "(~ = estimated from train.csv throughput).",
+        "rate > 0. First >= 80%: first evaluation with success rate >= 0.8. Convergence: "
+        "first evaluation from which every later evaluation has success rate >= 0.8, with "
+        "at least 3 of them. Wall-clock: minutes per run (~ = estimated from train.csv "
+        "throughput).",
         "",
     ]
     out += _table(
@@ -271,6 +276,7 @@ def _markdown(
             "demo trajectories",
             "demo steps",
             "steps to first success",
+            "steps to first >= 80%",
             "steps to convergence",
             "wall-clock (min)",
         ),
@@ -281,6 +287,7 @@ def _markdown(
                 r["num_demos"],
                 r["demo_steps"],
                 r["first_success"],
+                r["first_80"],
                 r["convergence"],
                 ("~" if r["wall_clock_estimated"] and r["wall_clock_min"] != "-" else "")
                 + r["wall_clock_min"],
@@ -300,7 +307,7 @@ def _markdown(
                     str(r.path),
                     r.status,
                     f"{r.steps}/{r.budget}",
-                    _fmt(r.final_success),
+                    _fmt(r.last_success),
                     _error_line(r).replace("|", "/"),
                 )
                 for r in pending

@@ -49,9 +49,21 @@ class RunResult:
         return "crashed" if self.crashed else "unfinished"
 
     @property
-    def final_success(self) -> float:
+    def last_success(self) -> float:
         """Success rate of the last evaluation (NaN when the run has none)."""
         return float(self.eval_success[-1]) if len(self.eval_success) else math.nan
+
+    @property
+    def final_success(self) -> float:
+        """Mean success rate of the last ``FINAL_EVALS`` evaluations (fewer if the run has
+        fewer; NaN when it has none): one evaluation of 10 episodes is too noisy to end a
+        curve on."""
+        tail = self.eval_success[-FINAL_EVALS:]
+        return float(np.mean(tail)) if len(tail) else math.nan
+
+
+#: evaluations averaged into a run's final success
+FINAL_EVALS = 3
 
 
 def _rows(path: Path) -> list[dict[str, str]]:

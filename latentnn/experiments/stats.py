@@ -149,6 +149,13 @@ def steps_to_first_success(steps: ArrayLike, success: ArrayLike) -> float:
     return float(s[hit[0]]) if len(hit) else np.nan
 
 
+def steps_to_threshold(steps: ArrayLike, success: ArrayLike, threshold: float = 0.8) -> float:
+    """First eval step with a success rate >= ``threshold``; NaN if never."""
+    s, p = np.asarray(steps, dtype=np.float64), np.asarray(success, dtype=np.float64)
+    hit = np.flatnonzero(p >= threshold)
+    return float(s[hit[0]]) if len(hit) else np.nan
+
+
 def steps_to_convergence(
     steps: ArrayLike, success: ArrayLike, threshold: float = 0.8, min_evals: int = 3
 ) -> float:
