@@ -534,6 +534,13 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
     for m in ("vae", "adm"):
         assert by[m]["d_ac"] > 0 and np.isfinite(by[m]["ratio"])
         assert by[m]["paper_ratio"] == dt.PAPER_RATIOS[m]
+        assert by[m]["latent_spread"] > 0
+    assert np.isnan(by["pixel"]["latent_spread"])
+    spreads = {"vae": 1e-5, "adm": 0.5}
+    marked = [{**r, "latent_spread": spreads.get(r["metric"], math.nan)} for r in rows]
+    table = dt.format_table(marked)
+    assert "Collapsed encoder (vae):" in table and "| 1e-05 |" in table and "| 0.5 |" in table
+    assert "Collapsed" not in dt.format_table([{**r, "latent_spread": 0.5} for r in rows])
     with open(out) as f:
         read = list(csv.DictReader(f))
     assert tuple(read[0]) == dt.COLUMNS

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,7 +33,10 @@ from latentnn.replay import ReplayBuffer
 STATES = {"a": (0.8, 0.8), "b": (0.8, 1.3), "c": (2.8, 0.8)}
 PAPER_RATIOS = {"ground_truth": 0.25, "pixel": 0.982, "vae": 11.76, "adm": 0.484}
 METRICS = tuple(PAPER_RATIOS)
-COLUMNS = ("metric", "d_ab", "d_ac", "ratio", "ratio_std", "paper_ratio")
+COLUMNS = ("metric", "d_ab", "d_ac", "ratio", "ratio_std", "paper_ratio", "latent_spread")
+# A model whose latent means vary less than this across the data (mean per-dimension
+# std) ignores its input: its distances, and their ratio, carry no information.
+COLLAPSED_SPREAD = 1e-3
 
 
 # ---- data -----------------------------------------------------------------------
@@ -123,6 +127,16 @@ def train_model(
     return model.eval(), metrics
 
 
+@torch.no_grad()
+def latent_spread(model: LatentModel, buf: ReplayBuffer, device: str, n: int = 512) -> float:
+    """Mean over latent dimensions of the std of the encoder means over ``n`` stored
+    observations spread evenly over the buffer."""
+    slots = np.flatnonzero(buf.valid)
+    slots = slots[np.linspace(0, len(slots) - 1, min(n, len(slots))).astype(int)]
+    z = model.embed(buf.gather(slots).obs.to(device))
+    return float(z.std(0).mean())
+
+
 def pair_distances(points: dict[str, torch.Tensor]) -> tuple[float, float]:
     """(d(a, b), d(a, c)) for vectors keyed a, b, c."""
     return (
@@ -158,6 +172,7 @@ def distance_table(
     if cameras not in ("top", "both"):
         raise ValueError(f"cameras must be 'top' or 'both', got {cameras!r}")
     per_seed: dict[str, list[tuple[float, float]]] = {m: [] for m in METRICS}
+    spread: dict[str, list[float]] = {m: [] for m in METRICS}
     for seed in range(seeds):
         t0 = time.perf_counter()
         cfg = make_config(
@@ -191,12 +206,14 @@ def distance_table(
             model, metrics = train_model(mcfg, buf, image_size, seed, device)
             z = {k: model.embed(o.to(device)).cpu()[0] for k, o in obs.items()}
             per_seed[name].append(pair_distances(z))
+            spread[name].append(latent_spread(model, buf, device))
             if log:
                 log(
                     f"seed {seed} {name}: {int(metrics['model/updates'])} updates "
                     f"({'plateau' if metrics['model/stop_reason'] else 'max_updates'}), "
                     f"val loss {metrics['model/val_loss']:.1f}, "
-                    f"d_ab {per_seed[name][-1][0]:.4g}, d_ac {per_seed[name][-1][1]:.4g}"
+                    f"d_ab {per_seed[name][-1][0]:.4g}, d_ac {per_seed[name][-1][1]:.4g}, "
+                    f"latent spread {spread[name][-1]:.3g}"
                 )
         if log:
             log(
@@ -218,6 +235,8 @@ def distance_table(
                 "ratio": float(ratios.mean()),
                 "ratio_std": float(ratios.std()),
                 "paper_ratio": PAPER_RATIOS[m],
+                # smallest over seeds: one collapsed seed makes the mean ratio meaningless
+                "latent_spread": min(spread[m]) if spread[m] else math.nan,
             }
         )
     if out_csv is not None:
@@ -232,13 +251,23 @@ def distance_table(
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     lines = [
-        "| metric | d(a,b) | d(a,c) | ratio (mean +/- std) | paper ratio |",
-        "|---|---|---|---|---|",
+        "| metric | d(a,b) | d(a,c) | ratio (mean +/- std) | paper ratio | latent spread |",
+        "|---|---|---|---|---|---|",
     ]
+    collapsed = []
     for r in rows:
+        sp = r.get("latent_spread", math.nan)
         lines.append(
             f"| {r['metric']} | {r['d_ab']:.4g} | {r['d_ac']:.4g} | "
-            f"{r['ratio']:.3f} +/- {r['ratio_std']:.3f} | {r['paper_ratio']} |"
+            f"{r['ratio']:.3f} +/- {r['ratio_std']:.3f} | {r['paper_ratio']} | "
+            f"{'-' if math.isnan(sp) else f'{sp:.3g}'} |"
+        )
+        if sp < COLLAPSED_SPREAD:
+            collapsed.append(r["metric"])
+    if collapsed:
+        lines.append(
+            f"\nCollapsed encoder ({', '.join(collapsed)}): latent means vary by less than "
+            f"{COLLAPSED_SPREAD:g} across the data, so its ratio carries no information."
         )
     return "\n".join(lines)
 
