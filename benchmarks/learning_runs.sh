@@ -1,19 +1,26 @@
 #!/usr/bin/env bash
-# The learning runs recorded in benchmarks/results/learning.md, as they were started
-# (one torch thread each, because four runs shared the 2 cores). Curves and tables
-# are then made with `latentnn plot` and `latentnn report` on the run folders.
+# The learning runs recorded in benchmarks/results/learning.md and benchmarks/results/sweep/,
+# as they were started in session 2: one `latentnn sweep` per run, two at a time on the 2 cores
+# (one torch thread each), all into one sweep folder. Curves, tables and statistics are then
+# made with `latentnn plot` and `latentnn report` on that folder.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 L=.venv/bin/latentnn
-$L collect --task lift --num-demos 5 --out demos/lift.hdf5 --image-size 64
-$L collect --task pointmaze --num-demos 10 --out demos/pointmaze.hdf5 --image-size 64
-for m in rad+is+vc full; do
-  $L train --task lift --preset cpu --method $m --demos demos/lift.hdf5 --steps 20000 --seed 0 \
-    --run-dir runs/lift-$m-s0 --train.num-threads 1 --no-progress &
-  $L train --task pointmaze --preset cpu --method $m --demos demos/pointmaze.hdf5 --steps 8000 \
-    --seed 0 --run-dir runs/pointmaze-$m-s0 --train.num-threads 1 --latent.max-updates 500 \
-    --no-progress &
-done
+OUT=${OUT:-sweeps/main}
+run() {  # task method seed budget
+  $L sweep --tasks "$1" --methods "$2" --seeds "$3" --preset cpu --budget "$4" --out "$OUT" \
+    --demos-dir demos --workers 1
+}
+# demos: 5 scripted Lift demos (94 steps), 10 PointMaze demos (316 steps), 64 px
+[ -f demos/lift.hdf5 ] || $L collect --task lift --num-demos 5 --out demos/lift.hdf5 --image-size 64
+[ -f demos/pointmaze.hdf5 ] ||
+  $L collect --task pointmaze --num-demos 10 --out demos/pointmaze.hdf5 --image-size 64
+$L sweep --tasks lift --methods rad+is+vc --seeds 0-1 --preset cpu --budget 10000 --out "$OUT" \
+  --demos-dir demos --workers 2
+(run lift rad+is+vc 2 10000; run lift full 0 6000; run pointmaze full 0 5000
+  run pointmaze rad 0 5000; run pointmaze rad+is+vc 1 5000) &
+(run lift rad 0 10000; run lift full 1 6000; run pointmaze rad+is+vc 0 5000
+  run pointmaze rad+is 0 5000; run pointmaze full 1 5000) &
 wait
-$L plot --runs runs --out benchmarks/results/learning
-$L report --runs runs --out benchmarks/results/learning
+$L plot --runs "$OUT" --out benchmarks/results/sweep
+$L report --runs "$OUT" --out benchmarks/results/sweep

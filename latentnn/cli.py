@@ -181,11 +181,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if bad else 0
 
 
+MAX_STEP_HELP = (
+    "cut every run at this many env steps (compares runs made with different budgets at one budget)"
+)
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from latentnn.experiments.plots import plot_runs
 
     out = Path(args.out) if args.out else Path(args.runs) / "plots"
-    written = plot_runs(Path(args.runs), out)
+    written = plot_runs(Path(args.runs), out, args.max_step)
     for path in written:
         print(f"wrote {path}")
     return 0
@@ -195,7 +200,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     from latentnn.experiments.report import write_report
 
     out = Path(args.out) if args.out else Path(args.runs) / "report"
-    path = write_report(Path(args.runs), out, num_bootstrap=args.bootstrap, seed=args.seed)
+    path = write_report(
+        Path(args.runs), out, num_bootstrap=args.bootstrap, seed=args.seed, max_step=args.max_step
+    )
     print(f"wrote {path} (and its CSVs in {out})")
     return 0
 
@@ -303,6 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="success rate vs env steps per task (PNG + CSV)")
     p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
     p.add_argument("--out", help="default: <runs>/plots")
+    p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("report", help="markdown report with IQM, CIs and efficiency table")
@@ -310,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="default: <runs>/report")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser(

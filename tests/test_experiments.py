@@ -410,3 +410,26 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
     assert path.read_text().startswith("# Sweep report")
     assert main(["plot", "--runs", str(root)]) == 0
     assert (root / "plots" / "lift.png").exists() and (root / "plots" / "door.csv").exists()
+
+
+def test_report_and_plot_at_a_common_budget(tmp_path):
+    # full ran 300 steps, rad 600: cut at 300 both count as finished, rad's curve ends at 300
+    write_run(tmp_path, "lift", "full", 0, [0.0, 0.5, 1.0], elapsed=300)
+    write_run(tmp_path, "lift", "rad", 0, [0.0, 0.2, 0.4, 1.0, 1.0, 1.0], elapsed=600)
+    write_run(tmp_path, "lift", "rad", 1, [0.0, 0.0], budget=600, finished=False)
+    rep = build_report(tmp_path, num_bootstrap=50, max_step=300)
+    final = {(r["task"], r["method"]): r for r in rep["final_success"]}
+    assert final["lift", "rad"]["mean"] == pytest.approx((0.0 + 0.2 + 0.4) / 3)
+    assert (final["lift", "rad"]["n_finished"], final["lift", "rad"]["n_runs"]) == (1, 2)
+    eff = {(r["task"], r["method"]): r for r in rep["efficiency"]}
+    assert eff["lift", "rad"]["first_80"] == "not reached (0/1)"  # 1.0 only after 300
+    assert eff["lift", "rad"]["wall_clock_min"] == "5.0 ± 0.0"  # 600 s pro rata
+    uncut = build_report(tmp_path, num_bootstrap=50)
+    assert {(r["method"], r["n_finished"]) for r in uncut["final_success"]} == {
+        ("full", 1),
+        ("rad", 1),
+    }
+    assert {r["first_80"] for r in uncut["efficiency"]} == {"300 ± 0 (1/1)", "400 ± 0 (1/1)"}
+    plot_runs(tmp_path, tmp_path / "plots", max_step=300)
+    rows = read_csv(tmp_path / "plots" / "lift.csv")
+    assert max(int(r["step"]) for r in rows) == 300

@@ -100,9 +100,12 @@ def _counts(values: list[int | None]) -> str:
     return "/".join(str(v) for v in got) if got else "?"
 
 
-def build_report(runs_dir: Path, num_bootstrap: int = 2000, seed: int = 0) -> dict[str, Any]:
-    """All tables of the report as lists of dicts, plus the markdown text (``"markdown"``)."""
-    runs = load_runs(runs_dir)
+def build_report(
+    runs_dir: Path, num_bootstrap: int = 2000, seed: int = 0, max_step: int | None = None
+) -> dict[str, Any]:
+    """All tables of the report as lists of dicts, plus the markdown text (``"markdown"``).
+    ``max_step``: compare every run as if its budget were at most that many env steps."""
+    runs = load_runs(runs_dir, max_step)
     if not runs:
         raise LatentnnError(f"no run folders (with config.yaml) under {runs_dir}")
     per_run = run_rows(runs)
@@ -322,9 +325,15 @@ def _pm_row(r: dict[str, Any]) -> str:
     return f"{r['mean']:.2f} ± {r['std']:.2f}"
 
 
-def write_report(runs_dir: Path, out: Path, num_bootstrap: int = 2000, seed: int = 0) -> Path:
+def write_report(
+    runs_dir: Path,
+    out: Path,
+    num_bootstrap: int = 2000,
+    seed: int = 0,
+    max_step: int | None = None,
+) -> Path:
     """Write report.md and its CSVs to ``out``; returns the report's path."""
-    rep = build_report(runs_dir, num_bootstrap, seed)
+    rep = build_report(runs_dir, num_bootstrap, seed, max_step)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for name in ("runs", "final_success", "aggregate", "improvement", "efficiency"):

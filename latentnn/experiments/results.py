@@ -9,6 +9,7 @@ comes from ``eval.csv``; it counts as finished when ``done.json`` (written by
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,13 +134,37 @@ def load_run(path: Path) -> RunResult | None:
     )
 
 
+def truncate(run: RunResult, max_step: int) -> RunResult:
+    """``run`` as if its budget had been ``min(budget, max_step)`` env steps: evaluations
+    after ``max_step`` dropped; a run that got that far counts as finished; wall-clock
+    pro rata (marked estimated). Compares methods run with different budgets at one."""
+    if max_step >= run.budget:
+        return run
+    keep = run.eval_steps <= max_step
+    reached = run.steps >= max_step
+    elapsed = run.elapsed
+    if elapsed is not None and reached and run.steps > max_step:
+        elapsed = elapsed * max_step / run.steps
+    return dataclasses.replace(
+        run,
+        budget=max_step,
+        steps=min(run.steps, max_step),
+        eval_steps=run.eval_steps[keep],
+        eval_success=run.eval_success[keep],
+        finished=reached,
+        crashed=run.crashed and not reached,
+        elapsed=elapsed,
+        elapsed_estimated=run.elapsed_estimated or elapsed != run.elapsed,
+    )
+
+
 def _int_or_none(x: Any) -> int | None:
     return None if x is None else int(x)
 
 
-def load_runs(root: Path) -> list[RunResult]:
+def load_runs(root: Path, max_step: int | None = None) -> list[RunResult]:
     """Every run folder under ``root`` (``root`` itself included), sorted by task, method
-    (ablation-ladder order), seed."""
+    (ablation-ladder order), seed; cut at ``max_step`` env steps if given (``truncate``)."""
     root = Path(root)
     runs = []
     for cfg_path in sorted(root.rglob("config.yaml")):
@@ -147,7 +172,7 @@ def load_runs(root: Path) -> list[RunResult]:
             continue
         run = load_run(cfg_path.parent)
         if run is not None:
-            runs.append(run)
+            runs.append(run if max_step is None else truncate(run, max_step))
     return sorted(runs, key=lambda r: (r.task, method_order(r.method), r.seed, str(r.path)))
 
 
