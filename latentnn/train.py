@@ -227,7 +227,9 @@ class Trainer:
         if self.model_stage is None:
             return
         due = c.last_model_step < 0 or c.step - c.last_model_step >= self.cfg.latent.model_every
-        if due:
+        # a phase at the end of the budget would train a model nothing uses (a resumed run
+        # with a larger budget still gets it: last_model_step is unchanged)
+        if due and c.step < self.cfg.train.steps:
             self.logger.message(
                 f"step {c.step}: training the latent model on {len(self.buffer)} transitions"
             )

@@ -48,6 +48,22 @@ def test_loop_reaches_success_on_fake_env(tmp_path, fake_demos):
     assert any((tmp_path / "run" / "tb").iterdir())
 
 
+def test_full_trains_end_to_end_with_model_phases(tmp_path, fake_demos):
+    cfg = debug_config(**{"train.method": "full", "train.steps": 400})
+    assert cfg.latent.model_every == 200
+    summary = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False).run()
+    assert summary["step"] == 400
+    assert max(summary["eval_success"]) >= 0.5
+    phases = read_csv(tmp_path / "run" / "model.csv")
+    # demos only before RL, then every model_every steps, none at the end of the budget
+    assert [int(r["step"]) for r in phases] == [0, 200]
+    assert float(phases[0]["model/num_train"]) + float(phases[0]["model/num_val"]) == 25
+    rows = read_csv(tmp_path / "run" / "train.csv")
+    rates = [float(r["explore/bonus_rate"]) for r in rows if r.get("explore/bonus_rate")]
+    assert rates and all(0.0 <= x <= 1.0 for x in rates) and max(rates) > 0
+    assert all(float(r["explore/epsilon"]) > 0 for r in rows if r.get("explore/epsilon"))
+
+
 def test_resume_continues_counters_and_buffer(tmp_path, fake_demos):
     run = tmp_path / "run"
     cfg = debug_config(**{"train.steps": 150})
