@@ -40,12 +40,7 @@ def main() -> None:
 
     env = dt.make_pointmaze(size, args.seed)
     rng = np.random.default_rng(args.seed)
-    scripted, rand = dt.collect(env, rng, 60, 40, 10)
-    keep = dt.blank_second_camera if args.cameras == "top" else (lambda o: o)
-    for ep in scripted + rand:
-        ep.obs = keep(ep.obs)
-    obs = {k: torch.from_numpy(keep(env.place(xy).copy()))[None] for k, xy in dt.STATES.items()}
-    buf = dt.fill_buffer(scripted, rand)
+    buf, obs = dt.table_data(env, rng, 60, 40, 10, args.cameras)
     slots = np.flatnonzero(buf.valid)
 
     overrides = dict(kv.split("=", 1) for kv in args.set)
@@ -57,8 +52,6 @@ def main() -> None:
     acts: dict[int, torch.Tensor] = {}
     for i, m in enumerate(relus):
         m.register_forward_hook(lambda mod, inp, out, i=i: acts.__setitem__(i, out.detach()))
-    probe = slots[np.linspace(0, len(slots) - 1, min(512, len(slots))).astype(int)]
-    probe_obs = buf.gather(probe).obs
     print(f"{len(slots)} transitions, {args.cameras} camera(s), {size} px, overrides {overrides}")
     start = time.perf_counter()
     for u in range(1, args.updates + 1):
@@ -67,7 +60,7 @@ def main() -> None:
             continue
         model.eval()
         z = {k: model.embed(o)[0] for k, o in obs.items()}
-        spread = float(model.embed(probe_obs).std(0).mean())  # also fills acts
+        spread = dt.latent_spread(model, buf, "cpu")  # its forward pass also fills acts
         dead = [f"{float((a.float().amax(0) <= 0).float().mean()):.2f}" for a in acts.values()]
         print(
             f"update {u}: loss {m['loss']:.1f}, kl {m['kl_loss']:.2f}, "

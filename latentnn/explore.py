@@ -16,8 +16,8 @@ the nearest-neighbour search over 1k demo states takes 0.15 ms (but ~14 ms over
 (keyed by ``Batch.index``) and computed lazily: a slot is recomputed only when
 the model changed since it was cached (``on_model_update`` bumps a version) or
 its frame changed (the ring overwrote it; detected with an exact 64-bit
-fingerprint of the frame). A batch whose slots
-are all cached costs 0.6-0.7 ms; over a 2500-update model phase the amortised
+fingerprint of the frame). A batch whose slots are all cached costs 0.6-0.7 ms;
+over a 2500-update model phase the amortised
 cost is 0.75 ms (2k transitions in the buffer) to 8.9 ms (100k) per update,
 against 34 ms for sample-time encoding. Every frame is encoded at most once per
 model version, and the result equals what the current encoder gives

@@ -58,8 +58,8 @@ class SACAgent:
         )
         self.encoder = self.encoder.to(device, memory_format=self.memory_format)
         # Without a slow target encoder, every encoder step moves the TD target
-        # too; on Lift that let Q of never-successful states climb to +70 (the
-        # value of a state one step from success) in 2k steps.
+        # too; on Lift the batch-mean Q (85% failed online transitions) then reached
+        # +70 by step 2000, the value of a state a few steps from success.
         self.encoder_target = (
             copy.deepcopy(self.encoder).requires_grad_(False) if cfg.target_encoder else None
         )
@@ -132,7 +132,7 @@ class SACAgent:
         reward, hook_metrics = self.reward_hook(batch)
         metrics.update(hook_metrics)
 
-        target_encoder = self.encoder_target or self.encoder
+        target_encoder = self.encoder if self.encoder_target is None else self.encoder_target
         with torch.no_grad(), self._autocast():
             next_feat = target_encoder(next_obs).float()
         target = self.td_target(reward, batch.terminated, next_feat)
@@ -153,10 +153,10 @@ class SACAgent:
         )
         # Q on demo vs online transitions: online Q far above the online returns
         # is the overestimation that stalls learning from demonstrations
-        with torch.no_grad():
-            for name, mask in (("q_demo", batch.is_demo), ("q_online", ~batch.is_demo)):
-                if mask.any():
-                    metrics[name] = q1.detach()[mask].mean().item()
+        q = q1.detach()
+        for name, mask in (("q_demo", batch.is_demo), ("q_online", ~batch.is_demo)):
+            if mask.any():
+                metrics[name] = q[mask].mean().item()
 
         if self.num_updates % self.cfg.actor_update_every == 0:
             # detach so the actor loss does not train the encoder (RAD / SAC-AE)

@@ -115,6 +115,20 @@ def fill_buffer(scripted: list[Episode], rand: list[Episode]) -> ReplayBuffer:
     return buf
 
 
+def table_data(
+    env, rng: np.random.Generator, num_random: int, random_len: int, num_scripted: int, cameras: str
+) -> tuple[ReplayBuffer, dict[str, torch.Tensor]]:
+    """(buffer of collected transitions, uint8 obs [1, 6, H, W] of states a, b, c); with
+    ``cameras == "top"`` camera 1 is blanked in both."""
+    scripted, rand = collect(env, rng, num_random, random_len, num_scripted)
+    obs = {k: env.place(xy).copy() for k, xy in STATES.items()}
+    if cameras == "top":
+        for ep in scripted + rand:
+            ep.obs = blank_second_camera(ep.obs)
+        obs = {k: blank_second_camera(o) for k, o in obs.items()}
+    return fill_buffer(scripted, rand), {k: torch.from_numpy(o)[None] for k, o in obs.items()}
+
+
 # ---- models ---------------------------------------------------------------------
 def train_model(
     cfg: LatentConfig, buf: ReplayBuffer, image_size: int, seed: int, device: str
@@ -185,16 +199,9 @@ def distance_table(
         ).latent
         env = make_env_fn(image_size, seed)
         rng = np.random.default_rng(seed)
-        scripted, rand = collect(env, rng, num_random, random_len, num_scripted)
-        obs = {k: env.place(xy).copy() for k, xy in STATES.items()}
-        if cameras == "top":
-            for ep in scripted + rand:
-                ep.obs = blank_second_camera(ep.obs)
-            obs = {k: blank_second_camera(o) for k, o in obs.items()}
-        obs = {k: torch.from_numpy(o)[None] for k, o in obs.items()}
+        buf, obs = table_data(env, rng, num_random, random_len, num_scripted, cameras)
         if hasattr(env, "close"):
             env.close()
-        buf = fill_buffer(scripted, rand)
 
         gt = {k: torch.tensor(xy, dtype=torch.float64) for k, xy in STATES.items()}
         per_seed["ground_truth"].append(pair_distances(gt))

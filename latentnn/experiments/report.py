@@ -75,9 +75,9 @@ def run_rows(runs: list[RunResult]) -> list[dict[str, Any]]:
                 "steps": r.steps,
                 "budget": r.budget,
                 "final_success": r.final_success,
-                "first_success_step": stats.steps_to_first_success(r.eval_steps, r.eval_success),
-                "first_80_step": stats.steps_to_threshold(r.eval_steps, r.eval_success),
-                "convergence_step": stats.steps_to_convergence(r.eval_steps, r.eval_success),
+                "first_success_step": r.first_success_step,
+                "first_80_step": r.first_80_step,
+                "convergence_step": r.convergence_step,
                 "elapsed_s": r.elapsed,
                 "elapsed_estimated": r.elapsed_estimated,
                 "num_demos": r.num_demos,
@@ -129,9 +129,9 @@ def build_report(
                     "std": float(v.std()) if len(v) else math.nan,
                 }
             )
-            first = [stats.steps_to_first_success(r.eval_steps, r.eval_success) for r in fin]
-            conv = [stats.steps_to_convergence(r.eval_steps, r.eval_success) for r in fin]
-            to80 = [stats.steps_to_threshold(r.eval_steps, r.eval_success) for r in fin]
+            first = [r.first_success_step for r in fin]
+            conv = [r.convergence_step for r in fin]
+            to80 = [r.first_80_step for r in fin]
             wall = [r.elapsed for r in fin if r.elapsed is not None]
             eff_rows.append(
                 {

@@ -19,6 +19,7 @@ import numpy as np
 import yaml
 
 from latentnn.config import METHODS
+from latentnn.experiments import stats
 from latentnn.experiments.runner import DONE_FILE, ERROR_FILE, META_FILE, read_json
 
 
@@ -48,6 +49,18 @@ class RunResult:
         if self.finished:
             return "done"
         return "crashed" if self.crashed else "unfinished"
+
+    @property
+    def first_success_step(self) -> float:
+        return stats.steps_to_first_success(self.eval_steps, self.eval_success)
+
+    @property
+    def first_80_step(self) -> float:
+        return stats.steps_to_threshold(self.eval_steps, self.eval_success)
+
+    @property
+    def convergence_step(self) -> float:
+        return stats.steps_to_convergence(self.eval_steps, self.eval_success)
 
     @property
     def last_success(self) -> float:

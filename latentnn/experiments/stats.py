@@ -142,18 +142,20 @@ def probability_of_improvement_ci(
 
 
 # ---- sample efficiency ----------------------------------------------------------------
+def _first_step(steps: ArrayLike, hit: np.ndarray) -> float:
+    """Eval step of the first True in ``hit``; NaN if none."""
+    idx = np.flatnonzero(hit)
+    return float(np.asarray(steps, dtype=np.float64)[idx[0]]) if len(idx) else np.nan
+
+
 def steps_to_first_success(steps: ArrayLike, success: ArrayLike) -> float:
     """First eval step with a success rate above 0; NaN if never."""
-    s, p = np.asarray(steps, dtype=np.float64), np.asarray(success, dtype=np.float64)
-    hit = np.flatnonzero(p > 0)
-    return float(s[hit[0]]) if len(hit) else np.nan
+    return _first_step(steps, np.asarray(success, dtype=np.float64) > 0)
 
 
 def steps_to_threshold(steps: ArrayLike, success: ArrayLike, threshold: float = 0.8) -> float:
     """First eval step with a success rate >= ``threshold``; NaN if never."""
-    s, p = np.asarray(steps, dtype=np.float64), np.asarray(success, dtype=np.float64)
-    hit = np.flatnonzero(p >= threshold)
-    return float(s[hit[0]]) if len(hit) else np.nan
+    return _first_step(steps, np.asarray(success, dtype=np.float64) >= threshold)
 
 
 def steps_to_convergence(
