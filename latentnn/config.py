@@ -54,6 +54,9 @@ class AgentConfig:
     """Polyak rate of the target encoder."""
     hidden_dim: int = 1024
     """Width of the two hidden layers of actor and critics."""
+    critic_layernorm: bool = False
+    """LayerNorm before each hidden ReLU of the Q heads (as in RLPD): bounds how fast Q
+    can extrapolate on actions the data does not cover."""
     actor_lr: float = 1e-3
     """Actor learning rate."""
     critic_lr: float = 1e-3

@@ -62,6 +62,25 @@ def test_one_update_changes_nets_and_moves_targets_by_tau(rng):
     assert {"critic_loss", "actor_loss", "alpha", "entropy", "q_demo", "q_online"} <= set(metrics)
 
 
+def test_critic_layernorm_normalises_hidden_units_and_trains(rng):
+    cfg = debug_config(**{"agent.critic_layernorm": True})
+    agent = make_agent(cfg)
+    q1 = agent.critic.q1
+    norms = [m for m in q1 if isinstance(m, torch.nn.LayerNorm)]
+    assert len(norms) == 2 and all(m.normalized_shape == (cfg.agent.hidden_dim,) for m in norms)
+    # before each ReLU every row has zero mean and unit variance (affine at its init)
+    x = 5 + 3 * torch.randn(8, q1[0].in_features)
+    pre_relu = q1[:2](x)
+    assert torch.allclose(pre_relu.mean(-1), torch.zeros(8), atol=1e-5)
+    assert torch.allclose(pre_relu.var(-1, unbiased=False), torch.ones(8), atol=1e-3)
+    before = params(agent.critic)
+    agent.update(fake_buffer(cfg).sample(16, 0.15, rng), step=1)
+    assert any(not torch.equal(a, b) for a, b in zip(before, params(agent.critic)))
+    # the default keeps the paper's plain MLP heads
+    plain = make_agent(debug_config()).critic.q1
+    assert not any(isinstance(m, torch.nn.LayerNorm) for m in plain)
+
+
 def test_td_target_uses_the_target_encoder(rng):
     agent = make_agent(debug_config())
     batch = fake_buffer(debug_config()).sample(16, 0.15, rng)

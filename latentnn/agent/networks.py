@@ -66,14 +66,15 @@ class Encoder(nn.Module):
         return self.head(x.flatten(1))
 
 
-def mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Linear(d_in, hidden),
-        nn.ReLU(),
-        nn.Linear(hidden, hidden),
-        nn.ReLU(),
-        nn.Linear(hidden, d_out),
-    )
+def mlp(d_in: int, hidden: int, d_out: int, layernorm: bool = False) -> nn.Sequential:
+    """Two hidden ReLU layers; ``layernorm`` puts a LayerNorm before each ReLU."""
+    layers: list[nn.Module] = []
+    for d in (d_in, hidden):
+        layers.append(nn.Linear(d, hidden))
+        if layernorm:
+            layers.append(nn.LayerNorm(hidden))
+        layers.append(nn.ReLU())
+    return nn.Sequential(*layers, nn.Linear(hidden, d_out))
 
 
 class Actor(nn.Module):
@@ -114,10 +115,12 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Twin Q heads: (feat [B, F], action [B, A]) -> (q1 [B], q2 [B])."""
 
-    def __init__(self, feature_dim: int, action_dim: int, hidden: int) -> None:
+    def __init__(
+        self, feature_dim: int, action_dim: int, hidden: int, layernorm: bool = False
+    ) -> None:
         super().__init__()
-        self.q1 = mlp(feature_dim + action_dim, hidden, 1)
-        self.q2 = mlp(feature_dim + action_dim, hidden, 1)
+        self.q1 = mlp(feature_dim + action_dim, hidden, 1, layernorm)
+        self.q2 = mlp(feature_dim + action_dim, hidden, 1, layernorm)
 
     def forward(
         self, feat: torch.Tensor, action: torch.Tensor

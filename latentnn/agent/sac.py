@@ -66,7 +66,9 @@ class SACAgent:
         self.actor = Actor(
             cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max
         ).to(device)
-        self.critic = Critic(cfg.feature_dim, action_dim, cfg.hidden_dim).to(device)
+        self.critic = Critic(
+            cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.critic_layernorm
+        ).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(
             np.log(cfg.init_temperature), device=device, requires_grad=True
