@@ -52,6 +52,10 @@ class AgentConfig:
     the online encoder (DrQ-v2). Same cost per update: o' is encoded once either way."""
     encoder_tau: float = 0.05
     """Polyak rate of the target encoder."""
+    encoder_chunk: int = 0
+    """Rows of a batch the encoder processes at a time in an update (the critic loss is
+    back-propagated per block, gradients summed: the same step). Small blocks keep the
+    conv activations in the CPU cache. 0 = auto: 64 on CPU, the whole batch on a GPU."""
     hidden_dim: int = 1024
     """Width of the two hidden layers of actor and critics."""
     critic_layernorm: bool = False
@@ -354,6 +358,8 @@ def validate(cfg: Config) -> None:
     ):
         if value < 1:
             raise LatentnnError(f"{name} must be >= 1, got {value}")
+    if cfg.agent.encoder_chunk < 0:
+        raise LatentnnError(f"agent.encoder_chunk must be >= 0, got {cfg.agent.encoder_chunk}")
     if cfg.train.device not in ("auto", "cpu", "cuda"):
         raise LatentnnError(f"train.device must be auto, cpu or cuda, got {cfg.train.device!r}")
 

@@ -20,6 +20,10 @@ def test_random_crop_is_a_window_of_the_input():
         top, left = divmod(int(out[i, 0, 0, 0] - x[i, 0, 0, 0]), 10)
         assert torch.equal(out[i], x[i, :, top : top + 6, left : left + 6])
     assert torch.equal(center_crop(x, 6), x[..., 2:8, 2:8])
+    # channels_last output: the same windows, already in the encoder's layout
+    nhwc = random_crop(x, 6, torch.Generator().manual_seed(1), memory_format=torch.channels_last)
+    assert nhwc.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(nhwc, out)
 
 
 def test_td_targets_within_clip_bounds(rng):
@@ -116,6 +120,27 @@ def test_same_seed_same_parameters(rng):
             agent.update(buf.sample(16, 0.15, r), i)
         results.append(params(agent.actor) + params(agent.critic) + params(agent.encoder))
     assert all(torch.equal(a, b) for a, b in zip(*results))
+
+
+def test_encoder_blocks_give_the_same_step_as_one_pass(rng):
+    """The critic loss back-propagated block by block sums to the whole batch's gradient."""
+    cfg = debug_config()
+    batch = fake_buffer(cfg).sample(32, 0.15, rng)
+    results = {}
+    for chunk in (32, 5):  # one block; blocks of 5 rows (the last one of 2)
+        cfg.agent.encoder_chunk = chunk
+        agent = make_agent(cfg, seed=2)
+        torch.manual_seed(4)  # same crops
+        metrics = agent.update(batch, step=0)
+        results[chunk] = (metrics, params(agent.encoder) + params(agent.critic))
+    (m1, p1), (m5, p5) = results[32], results[5]
+    assert len(make_agent(cfg)._chunks(32)) == 7
+    assert m5["critic_loss"] == pytest.approx(m1["critic_loss"], rel=1e-5)
+    assert m5["q_mean"] == pytest.approx(m1["q_mean"], rel=1e-5, abs=1e-6)
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(p1, p5))
+    # the step moved the parameters, so the match is not trivial
+    fresh = params(make_agent(cfg, seed=2).encoder)
+    assert any(not torch.equal(a, b) for a, b in zip(fresh, p5))
 
 
 def test_fast_path_losses_match_fp32(rng):

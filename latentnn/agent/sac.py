@@ -12,7 +12,6 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from latentnn.agent.augment import center_crop, random_crop
 from latentnn.agent.networks import Actor, Critic, Encoder
@@ -21,6 +20,11 @@ from latentnn.replay import Batch
 
 # (batch) -> (reward [B], metrics); the exploration reward plugs in here
 RewardHook = Callable[[Batch], tuple[torch.Tensor, dict[str, float]]]
+
+
+# Rows per encoder block in a CPU update (agent.encoder_chunk = 0): measured in
+# benchmarks/results/update_speed.md
+CPU_ENCODER_CHUNK = 64
 
 
 def identity_reward(batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
@@ -66,9 +70,9 @@ class SACAgent:
         self.actor = Actor(
             cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max
         ).to(device)
-        self.critic = Critic(
-            cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.critic_layernorm
-        ).to(device)
+        self.critic = Critic(cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.critic_layernorm).to(
+            device
+        )
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(
             np.log(cfg.init_temperature), device=device, requires_grad=True
@@ -126,43 +130,62 @@ class SACAgent:
             target = target.clamp(*self.value_bounds)
         return target
 
+    def _chunks(self, n: int) -> list[slice]:
+        """Row slices in which the encoder runs during an update (``encoder_chunk``)."""
+        size = self.cfg.encoder_chunk
+        if size == 0:  # auto: cache-sized blocks on CPU, the whole batch on a GPU
+            size = CPU_ENCODER_CHUNK if self.device.type == "cpu" else n
+        return [slice(i, min(i + size, n)) for i in range(0, n, size)]
+
     def update(self, batch: Batch, step: int) -> dict[str, float]:
-        """One SAC update on ``batch`` (random crop of o and o')."""
+        """One SAC update on ``batch`` (random crop of o and o').
+
+        The encoder runs on blocks of rows (``_chunks``) and the critic loss is
+        back-propagated block by block, its gradients summed: the same step as one
+        pass over the batch, but each block's activations stay in the CPU cache.
+        """
         metrics: dict[str, float] = {}
-        obs = self._prep(random_crop(batch.obs, self.crop_size))
-        next_obs = self._prep(random_crop(batch.next_obs, self.crop_size))
+        obs = random_crop(batch.obs, self.crop_size, memory_format=self.memory_format)
+        next_obs = random_crop(batch.next_obs, self.crop_size, memory_format=self.memory_format)
         reward, hook_metrics = self.reward_hook(batch)
         metrics.update(hook_metrics)
+        chunks = self._chunks(obs.shape[0])
 
         target_encoder = self.encoder if self.encoder_target is None else self.encoder_target
         with torch.no_grad(), self._autocast():
-            next_feat = target_encoder(next_obs).float()
-        target = self.td_target(reward, batch.terminated, next_feat)
+            next_feat = torch.cat([target_encoder(next_obs[c]) for c in chunks])
+        target = self.td_target(reward, batch.terminated, next_feat.float())
 
-        with self._autocast():
-            feat = self.encoder(obs).float()
-        with self._autocast(heads=True):
-            q1, q2 = self.critic(feat, batch.action)
-        critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
         self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
+        feats, q1s, critic_loss = [], [], 0.0
+        for c in chunks:
+            with self._autocast():
+                feat = self.encoder(obs[c]).float()
+            with self._autocast(heads=True):
+                q1, q2 = self.critic(feat, batch.action[c])
+            # sum of squares / B per block: the blocks add up to the batch's MSE
+            loss = ((q1 - target[c]).pow(2).sum() + (q2 - target[c]).pow(2).sum()) / len(target)
+            loss.backward()
+            critic_loss += loss.item()
+            feats.append(feat.detach())
+            q1s.append(q1.detach())
         self.critic_opt.step()
+        feat, q = torch.cat(feats), torch.cat(q1s)
         metrics.update(
-            critic_loss=critic_loss.item(),
-            q_mean=q1.mean().item(),
+            critic_loss=critic_loss,
+            q_mean=q.mean().item(),
             target_mean=target.mean().item(),
             reward_mean=reward.mean().item(),
         )
         # Q on demo vs online transitions: online Q far above the online returns
         # is the overestimation that stalls learning from demonstrations
-        q = q1.detach()
         for name, mask in (("q_demo", batch.is_demo), ("q_online", ~batch.is_demo)):
             if mask.any():
                 metrics[name] = q[mask].mean().item()
 
         if self.num_updates % self.cfg.actor_update_every == 0:
             # detach so the actor loss does not train the encoder (RAD / SAC-AE)
-            metrics.update(self._update_actor(feat.detach()))
+            metrics.update(self._update_actor(feat))
         if self.num_updates % self.cfg.target_update_every == 0:
             self._soft_update()
         self.num_updates += 1
