@@ -64,6 +64,8 @@ def test_csv_columns_and_sections(bench):
     ]
     sac = _rows(rows, "sac")
     assert [r["setting"].split(",")[0] for r in sac][:2] == ["cpu fp32", "cpu bf16+cl"]
+    # the debug batch fits in one encoder block, so there is no block comparison
+    assert all(r["setting"].endswith("one encoder pass") for r in sac)
     assert {r["unit"] for r in sac} == {"updates/s"}
     # explore: nearest + two hook variants per demo-set size
     explore = _rows(rows, "explore")

@@ -134,7 +134,7 @@ def test_encoder_blocks_give_the_same_step_as_one_pass(rng):
         metrics = agent.update(batch, step=0)
         results[chunk] = (metrics, params(agent.encoder) + params(agent.critic))
     (m1, p1), (m5, p5) = results[32], results[5]
-    assert len(make_agent(cfg)._chunks(32)) == 7
+    assert len(make_agent(cfg).encoder_blocks(32)) == 7
     assert m5["critic_loss"] == pytest.approx(m1["critic_loss"], rel=1e-5)
     assert m5["q_mean"] == pytest.approx(m1["q_mean"], rel=1e-5, abs=1e-6)
     assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(p1, p5))

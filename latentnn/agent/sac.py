@@ -130,7 +130,7 @@ class SACAgent:
             target = target.clamp(*self.value_bounds)
         return target
 
-    def _chunks(self, n: int) -> list[slice]:
+    def encoder_blocks(self, n: int) -> list[slice]:
         """Row slices in which the encoder runs during an update (``encoder_chunk``)."""
         size = self.cfg.encoder_chunk
         if size == 0:  # auto: cache-sized blocks on CPU, the whole batch on a GPU
@@ -140,7 +140,7 @@ class SACAgent:
     def update(self, batch: Batch, step: int) -> dict[str, float]:
         """One SAC update on ``batch`` (random crop of o and o').
 
-        The encoder runs on blocks of rows (``_chunks``) and the critic loss is
+        The encoder runs on blocks of rows (``encoder_blocks``) and the critic loss is
         back-propagated block by block, its gradients summed: the same step as one
         pass over the batch, but each block's activations stay in the CPU cache.
         """
@@ -149,7 +149,7 @@ class SACAgent:
         next_obs = random_crop(batch.next_obs, self.crop_size, memory_format=self.memory_format)
         reward, hook_metrics = self.reward_hook(batch)
         metrics.update(hook_metrics)
-        chunks = self._chunks(obs.shape[0])
+        chunks = self.encoder_blocks(obs.shape[0])
 
         target_encoder = self.encoder if self.encoder_target is None else self.encoder_target
         with torch.no_grad(), self._autocast():

@@ -17,6 +17,7 @@ that folder is not a package).
 from __future__ import annotations
 
 import contextlib
+import copy
 import importlib
 import importlib.util
 import io
@@ -205,34 +206,41 @@ def bench_env(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
 def bench_sac(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
     # benchmarks/update_speed.py's time_updates always picks CUDA when present, so it
     # cannot time the CPU paths on a GPU machine; this builds the agent per device.
-    from latentnn.agent.sac import SACAgent
+    from latentnn.agent.sac import CPU_ENCODER_CHUNK, SACAgent
 
     for preset in s.presets:
-        cfg = make_config(preset, {"env.task": "fake", "train.method": "rad+is+vc"})
-        size = cfg.env.image_size
+        base = make_config(preset, {"env.task": "fake", "train.method": "rad+is+vc"})
+        size, b = base.env.image_size, base.replay.batch_size
         for device, fast in compute_paths(notes):
-            torch.manual_seed(0)
-            agent = SACAgent(
-                cfg.agent,
-                (6, size, size),
-                ACTION_DIM,
-                cfg.env.crop_size,
-                value_bounds(cfg),
-                device,
-                autocast_dtype=torch.bfloat16 if fast else None,
-                channels_last=fast,
-            )
-            batch = random_batch(cfg.replay.batch_size, size, device)
-            n = s.updates_per_repeat
+            # on CPU, where a batch is split into encoder blocks, also one pass over it
+            chunks = (0, b) if device.type == "cpu" and b > CPU_ENCODER_CHUNK else (0,)
+            for chunk in chunks:
+                cfg = copy.deepcopy(base)
+                cfg.agent.encoder_chunk = chunk
+                torch.manual_seed(0)
+                agent = SACAgent(
+                    cfg.agent,
+                    (6, size, size),
+                    ACTION_DIM,
+                    cfg.env.crop_size,
+                    value_bounds(cfg),
+                    device,
+                    autocast_dtype=torch.bfloat16 if fast else None,
+                    channels_last=fast,
+                )
+                batch = random_batch(b, size, device)
+                n = s.updates_per_repeat
 
-            def updates(agent=agent, batch=batch, n=n) -> None:
-                for i in range(n):
-                    agent.update(batch, i)
+                def updates(agent=agent, batch=batch, n=n) -> None:
+                    for i in range(n):
+                        agent.update(batch, i)
 
-            # 2 warm-up calls: oneDNN picks its kernels on first use
-            ms = timeit(_synced(updates, device), s.repeats, warmup=2)
-            setting = f"{_path_name(device, fast)}, batch {cfg.replay.batch_size}, {size}px"
-            yield Figure.rate("sac", preset, setting, ms, n, "updates/s", s.repeats)
+                # 2 warm-up calls: oneDNN picks its kernels on first use
+                ms = timeit(_synced(updates, device), s.repeats, warmup=2)
+                rows = agent.encoder_blocks(b)[0].stop
+                blocks = "one encoder pass" if rows == b else f"encoder blocks of {rows}"
+                setting = f"{_path_name(device, fast)}, batch {b}, {size}px, {blocks}"
+                yield Figure.rate("sac", preset, setting, ms, n, "updates/s", s.repeats)
 
 
 # ---- latent -----------------------------------------------------------------------
