@@ -201,7 +201,12 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path(args.runs) / "report"
     path = write_report(
-        Path(args.runs), out, num_bootstrap=args.bootstrap, seed=args.seed, max_step=args.max_step
+        Path(args.runs),
+        out,
+        num_bootstrap=args.bootstrap,
+        seed=args.seed,
+        max_step=args.max_step,
+        target=args.target,
     )
     print(f"wrote {path} (and its CSVs in {out})")
     return 0
@@ -319,6 +324,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)
+    p.add_argument(
+        "--target",
+        default="full",
+        help="the method (or 'method [variant]') whose probability of improvement over "
+        "each other one is reported (default full)",
+    )
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser(

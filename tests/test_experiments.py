@@ -21,6 +21,7 @@ from latentnn.errors import LatentnnError
 from latentnn.experiments import stats
 from latentnn.experiments.plots import plot_runs
 from latentnn.experiments.report import build_report, write_report
+from latentnn.experiments.results import load_runs
 from latentnn.experiments.sweep import (
     expand_grid,
     format_table,
@@ -433,3 +434,28 @@ def test_report_and_plot_at_a_common_budget(tmp_path):
     plot_runs(tmp_path, tmp_path / "plots", max_step=300)
     rows = read_csv(tmp_path / "plots" / "lift.csv")
     assert max(int(r["step"]) for r in rows) == 300
+
+
+def test_runs_of_one_method_in_different_folders_are_told_apart(tmp_path):
+    # two sweeps of rad+is+vc with different settings under one report root
+    for seed in (0, 1):
+        write_run(tmp_path / "lr3e-4", "lift", "rad+is+vc", seed, [0.0, 1.0, 1.0])
+        write_run(tmp_path / "base", "lift", "rad+is+vc", seed, [0.0, 0.0, 0.5])
+    write_run(tmp_path, "lift", "rad", 0, [0.0, 0.0, 0.0])  # a sweep at the root itself
+    runs = load_runs(tmp_path)
+    assert [(r.label, r.seed) for r in runs] == [
+        ("rad", 0),
+        ("rad+is+vc [base]", 0),
+        ("rad+is+vc [base]", 1),
+        ("rad+is+vc [lr3e-4]", 0),
+        ("rad+is+vc [lr3e-4]", 1),
+    ]
+    assert {r.method for r in runs} == {"rad", "rad+is+vc"}
+    final = {r["method"]: r["mean"] for r in build_report(tmp_path, 50)["final_success"]}
+    assert final == pytest.approx(
+        {"rad": 0.0, "rad+is+vc [base]": 0.5 / 3, "rad+is+vc [lr3e-4]": 2 / 3}
+    )
+    (poi,) = build_report(tmp_path, 50, target="rad+is+vc [lr3e-4]")["improvement"][1:]
+    assert (poi["y"], poi["p"]) == ("rad+is+vc [base]", 1.0)
+    # one sweep as the root: no variant
+    assert {r.label for r in load_runs(tmp_path / "base")} == {"rad+is+vc"}

@@ -69,7 +69,7 @@ def run_rows(runs: list[RunResult]) -> list[dict[str, Any]]:
         rows.append(
             {
                 "task": r.task,
-                "method": r.method,
+                "method": r.label,
                 "seed": r.seed,
                 "status": r.status,
                 "steps": r.steps,
@@ -101,7 +101,11 @@ def _counts(values: list[int | None]) -> str:
 
 
 def build_report(
-    runs_dir: Path, num_bootstrap: int = 2000, seed: int = 0, max_step: int | None = None
+    runs_dir: Path,
+    num_bootstrap: int = 2000,
+    seed: int = 0,
+    max_step: int | None = None,
+    target: str = BASELINE_TARGET,
 ) -> dict[str, Any]:
     """All tables of the report as lists of dicts, plus the markdown text (``"markdown"``).
     ``max_step``: compare every run as if its budget were at most that many env steps."""
@@ -111,7 +115,7 @@ def build_report(
     per_run = run_rows(runs)
     done = [r for r in runs if r.finished]
     grouped = group(done)
-    methods = sorted({r.method for r in runs}, key=method_order)
+    methods = sorted({r.label for r in runs}, key=method_order)
 
     final_rows, eff_rows = [], []
     for task, by_method in group(runs).items():
@@ -171,16 +175,16 @@ def build_report(
         )
 
     poi_rows = []
-    if BASELINE_TARGET in methods:
-        x = {t: s for t, s in scores_of(BASELINE_TARGET).items() if s}
+    if target in methods:
+        x = {t: s for t, s in scores_of(target).items() if s}
         for other in methods:
-            if other == BASELINE_TARGET:
+            if other == target:
                 continue
             y = {t: s for t, s in scores_of(other).items() if s}
             p, lo, hi = stats.probability_of_improvement_ci(x, y, num_bootstrap, seed=seed)
             poi_rows.append(
                 {
-                    "x": BASELINE_TARGET,
+                    "x": target,
                     "y": other,
                     "p": p,
                     "lo": lo,
@@ -248,7 +252,7 @@ def _markdown(
     )
     if rep["improvement"]:
         out += [
-            f"## Probability of improvement of `{BASELINE_TARGET}`",
+            f"## Probability of improvement of `{rep['improvement'][0]['x']}`",
             "",
             "P(X > Y): chance that a random finished run of X has a higher final success "
             "than one of Y (ties count 1/2), averaged over tasks; 95% bootstrap CI.",
@@ -331,9 +335,10 @@ def write_report(
     num_bootstrap: int = 2000,
     seed: int = 0,
     max_step: int | None = None,
+    target: str = BASELINE_TARGET,
 ) -> Path:
     """Write report.md and its CSVs to ``out``; returns the report's path."""
-    rep = build_report(runs_dir, num_bootstrap, seed, max_step)
+    rep = build_report(runs_dir, num_bootstrap, seed, max_step, target)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for name in ("runs", "final_success", "aggregate", "improvement", "efficiency"):

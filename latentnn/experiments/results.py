@@ -43,6 +43,15 @@ class RunResult:
     elapsed_estimated: bool
     num_demos: int | None
     demo_steps: int | None
+    variant: str = ""
+    """Folders above a sweep's ``task/method/seedN`` under the report root (e.g. ``lr3e-4``
+    for ``root/lr3e-4/lift/rad+is+vc/seed0``): runs of one method made with different
+    settings are told apart by it."""
+
+    @property
+    def label(self) -> str:
+        """``method``, or ``method [variant]``: the name runs are grouped under."""
+        return f"{self.method} [{self.variant}]" if self.variant else self.method
 
     @property
     def status(self) -> str:
@@ -184,20 +193,26 @@ def load_runs(root: Path, max_step: int | None = None) -> list[RunResult]:
         if "checkpoint" in cfg_path.parts[len(root.parts) :]:
             continue
         run = load_run(cfg_path.parent)
-        if run is not None:
-            runs.append(run if max_step is None else truncate(run, max_step))
-    return sorted(runs, key=lambda r: (r.task, method_order(r.method), r.seed, str(r.path)))
+        if run is None:
+            continue
+        parts = cfg_path.parent.relative_to(root).parts
+        if len(parts) > 3 and parts[-3:] == (run.task, run.method, f"seed{run.seed}"):
+            run = dataclasses.replace(run, variant="/".join(parts[:-3]))
+        runs.append(run if max_step is None else truncate(run, max_step))
+    return sorted(runs, key=lambda r: (r.task, method_order(r.label), r.seed, str(r.path)))
 
 
-def method_order(method: str) -> tuple[int, str]:
-    return (METHODS.index(method) if method in METHODS else len(METHODS), method)
+def method_order(label: str) -> tuple[int, str]:
+    """Ablation-ladder order of the method, then the label (``method [variant]``)."""
+    method = label.split(" [", 1)[0]
+    return (METHODS.index(method) if method in METHODS else len(METHODS), label)
 
 
 def group(runs: list[RunResult]) -> dict[str, dict[str, list[RunResult]]]:
-    """task -> method -> runs (methods in ablation-ladder order)."""
+    """task -> label (method [variant]) -> runs, in ablation-ladder order."""
     out: dict[str, dict[str, list[RunResult]]] = {}
     for r in runs:
-        out.setdefault(r.task, {}).setdefault(r.method, []).append(r)
+        out.setdefault(r.task, {}).setdefault(r.label, []).append(r)
     return {
         t: dict(sorted(by_m.items(), key=lambda kv: method_order(kv[0])))
         for t, by_m in sorted(out.items())
