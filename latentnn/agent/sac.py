@@ -22,8 +22,8 @@ from latentnn.replay import Batch
 RewardHook = Callable[[Batch], tuple[torch.Tensor, dict[str, float]]]
 
 
-# Rows per encoder block in a CPU update (agent.encoder_chunk = 0): measured in
-# benchmarks/results/update_speed.md
+# Rows per encoder block in a CPU update (agent.encoder_chunk = 0); blocks of 16-128
+# timed in benchmarks/results/update_blocks.md
 CPU_ENCODER_CHUNK = 64
 
 
@@ -184,7 +184,7 @@ class SACAgent:
                 metrics[name] = q[mask].mean().item()
 
         if self.num_updates % self.cfg.actor_update_every == 0:
-            # detach so the actor loss does not train the encoder (RAD / SAC-AE)
+            # feat is detached: the actor loss does not train the encoder (RAD / SAC-AE)
             metrics.update(self._update_actor(feat))
         if self.num_updates % self.cfg.target_update_every == 0:
             self._soft_update()
