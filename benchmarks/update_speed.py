@@ -1,9 +1,14 @@
-"""SAC update time per preset, fp32 vs the CPU fast path (channels_last + bf16).
+"""SAC update time per preset: fp32 vs the CPU fast path (channels_last + bf16), and the
+encoder's block size (``agent.encoder_chunk``).
 
-    .venv/bin/python benchmarks/update_speed.py [--presets paper,cpu] [--repeats 5]
+    .venv/bin/python benchmarks/update_speed.py [--presets paper,cpu] [--blocks 0,128]
+        [--repeats 7] [--threads 2] [--out update_speed]
 
-Prints median / min / max ms per update (batch from the preset) and writes
-benchmarks/results/update_speed.{csv,md}. Run it on an otherwise idle machine.
+Every setting of a preset gets its own agent; the timed updates go round-robin over the
+settings (two per turn), so a change in machine load hits all of them alike. Prints median /
+min / max ms per update (batch from the preset) and writes benchmarks/results/<out>.{csv,md}.
+Block 0 is the default (auto: 64 rows on CPU); block = batch size is one encoder pass.
+Run it on an otherwise idle machine.
 """
 
 from __future__ import annotations
@@ -26,13 +31,13 @@ from latentnn.runtime import cpu_supports_bf16
 OUT = Path(__file__).parent / "results"
 
 
-def time_updates(preset: str, fast: bool, repeats: int, threads: int) -> list[float]:
-    torch.set_num_threads(threads)
+def make_agent(preset: str, fast: bool, block: int, dev: torch.device) -> SACAgent:
     torch.manual_seed(0)
-    cfg = make_config(preset, {"env.task": "fake", "train.method": "rad+is+vc"})
+    cfg = make_config(
+        preset, {"env.task": "fake", "train.method": "rad+is+vc", "agent.encoder_chunk": block}
+    )
     s = cfg.env.image_size
-    dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    agent = SACAgent(
+    return SACAgent(
         cfg.agent,
         (6, s, s),
         7,
@@ -42,41 +47,62 @@ def time_updates(preset: str, fast: bool, repeats: int, threads: int) -> list[fl
         autocast_dtype=torch.bfloat16 if fast else None,
         channels_last=fast,
     )
+
+
+def random_batches(preset: str, dev: torch.device, n: int = 4) -> list:
+    cfg = make_config(preset, {"env.task": "fake"})
+    s = cfg.env.image_size
     rng = np.random.default_rng(0)
     buf = ReplayBuffer((6, s, s), 7, 600, device=dev)
     buf.start_episode(rng.integers(0, 256, (6, s, s), dtype=np.uint8))
     for _ in range(500):
         buf.add(rng.uniform(-1, 1, 7), -1.0, rng.integers(0, 256, (6, s, s), dtype=np.uint8), False)
-    batches = [buf.sample(cfg.replay.batch_size, 0.0, rng) for _ in range(4)]
-    for i in range(3):  # warm-up (oneDNN picks kernels on first use)
-        agent.update(batches[i % 4], i)
-    out = []
-    for i in range(repeats):
-        if dev.type == "cuda":
-            torch.cuda.synchronize()
-        t = time.perf_counter()
-        agent.update(batches[i % 4], i)
-        if dev.type == "cuda":
-            torch.cuda.synchronize()
-        out.append(1000 * (time.perf_counter() - t))
+    return [buf.sample(cfg.replay.batch_size, 0.0, rng) for _ in range(n)]
+
+
+def time_settings(
+    preset: str, settings: list[tuple[bool, int]], repeats: int, dev: torch.device
+) -> dict[tuple[bool, int], list[float]]:
+    """ms per update of each (fast, block) setting, ``repeats`` updates each."""
+    agents = {k: make_agent(preset, *k, dev) for k in settings}
+    batches = random_batches(preset, dev)
+    for agent in agents.values():  # warm-up (oneDNN picks kernels on first use)
+        for i in range(3):
+            agent.update(batches[i % 4], i)
+    out: dict[tuple[bool, int], list[float]] = {k: [] for k in settings}
+    for turn in range((repeats + 1) // 2):
+        for k, agent in agents.items():
+            for i in range(2):
+                if dev.type == "cuda":
+                    torch.cuda.synchronize()
+                t = time.perf_counter()
+                agent.update(batches[(turn + i) % 4], i)
+                if dev.type == "cuda":
+                    torch.cuda.synchronize()
+                out[k].append(1000 * (time.perf_counter() - t))
     return out
 
 
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--presets", default="paper,cpu")
-    p.add_argument("--repeats", type=int, default=7)
+    p.add_argument("--blocks", default="0", help="encoder_chunk values, e.g. 0,16,32,128")
+    p.add_argument("--repeats", type=int, default=8)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--out", default="update_speed")
     args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    blocks = [int(b) for b in args.blocks.split(",")]
+    paths = [False] + ([True] if cpu_supports_bf16() or dev.type == "cuda" else [])
     rows = []
     for preset in args.presets.split(","):
-        for fast in (False, True):
-            if fast and not cpu_supports_bf16() and not torch.cuda.is_available():
-                continue
-            ms = time_updates(preset, fast, args.repeats, args.threads)
+        settings = [(fast, b) for fast in paths for b in blocks]
+        for (fast, block), ms in time_settings(preset, settings, args.repeats, dev).items():
             row = {
                 "preset": preset,
                 "path": "bf16+channels_last" if fast else "fp32",
+                "encoder_block": "auto" if block == 0 else block,
                 "median_ms": round(float(np.median(ms)), 1),
                 "min_ms": round(min(ms), 1),
                 "max_ms": round(max(ms), 1),
@@ -84,24 +110,25 @@ def main() -> None:
             }
             rows.append(row)
             print(row, flush=True)
-    write_dict_rows(OUT / "update_speed.csv", rows)
+    write_dict_rows(OUT / f"{args.out}.csv", rows)
     lines = [
         "# SAC update speed",
         "",
         f"Command: `{' '.join(['.venv/bin/python', *sys.argv])}`",
         "",
         f"Machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-        f"{args.threads} threads, {args.repeats} timed updates after 3 warm-up.",
+        f"{args.threads} threads, {2 * ((args.repeats + 1) // 2)} timed updates per setting "
+        "after 3 warm-up, settings interleaved.",
         "",
-        "| preset | path | median ms | min | max | updates/s |",
-        "|---|---|---|---|---|---|",
+        "| preset | path | encoder block | median ms | min | max | updates/s |",
+        "|---|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {r['preset']} | {r['path']} | {r['median_ms']} | {r['min_ms']} | {r['max_ms']} "
-        f"| {r['updates_per_s']} |"
+        f"| {r['preset']} | {r['path']} | {r['encoder_block']} | {r['median_ms']} "
+        f"| {r['min_ms']} | {r['max_ms']} | {r['updates_per_s']} |"
         for r in rows
     ]
-    (OUT / "update_speed.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"{args.out}.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

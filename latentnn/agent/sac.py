@@ -23,7 +23,7 @@ RewardHook = Callable[[Batch], tuple[torch.Tensor, dict[str, float]]]
 
 
 # Rows per encoder block in a CPU update (agent.encoder_chunk = 0); blocks of 16-128
-# timed in benchmarks/results/update_blocks.md
+# timed in benchmarks/results/update_speed.md
 CPU_ENCODER_CHUNK = 64
 
 
