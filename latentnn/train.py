@@ -123,6 +123,7 @@ class Trainer:
         self.cfg, self.env, self.agent, self.buffer = cfg, env, agent, buffer
         self.logger, self.run_dir, self.model_stage = logger, Path(run_dir), model_stage
         self.counters = Counters()
+        self._started = time.perf_counter()  # reset by run(), less the elapsed of a resume
         self.rng = np.random.default_rng(cfg.train.seed)
         self._acc: dict[str, list[float]] = defaultdict(list)
 
@@ -153,7 +154,7 @@ class Trainer:
         """Train until ``train.steps`` env steps; returns a summary dict."""
         cfg, c = self.cfg, self.counters
         t_cfg = cfg.train
-        started = time.perf_counter() - c.elapsed
+        started = self._started = time.perf_counter() - c.elapsed
         with _StopFlag() as stop:
             self._maybe_fit_model()
             obs = self._start_episode()
@@ -255,10 +256,12 @@ class Trainer:
         c.history["eval_step"].append(c.step)
         c.history["eval_success"].append(c.last_success_rate)
         metrics["eval/episode"] = c.episode
+        # wall seconds of the run so far (all sessions, this eval included)
+        metrics["eval/wall_clock_s"] = time.perf_counter() - self._started
         self.logger.log(metrics, c.step)
         self.logger.message(
             f"step {c.step}: eval success {c.last_success_rate:.2f} "
-            f"return {metrics['eval/return']:.1f}"
+            f"return {metrics['eval/return']:.1f} ({metrics['eval/wall_clock_s'] / 60:.1f} min)"
         )
 
     def _flush(self) -> None:

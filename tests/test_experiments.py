@@ -308,9 +308,10 @@ def write_run(
     finished: bool = True,
     elapsed: float = 120.0,
     crashed: bool = False,
+    clock: list[float] | None = None,
 ) -> Path:
     """A run folder as `latentnn sweep` leaves it, with eval success ``success`` every
-    ``every`` steps."""
+    ``every`` steps (and ``eval/wall_clock_s`` ``clock`` when given)."""
     run = run_dir_for(root, task, method, seed)
     run.mkdir(parents=True)
     steps = [every * (k + 1) for k in range(len(success))]
@@ -320,8 +321,10 @@ def write_run(
     (run / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
     with (run / "eval.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["step", "eval/success_rate", "eval/return", "eval/episode_length"])
-        w.writerows([s, p, 0.0, 10] for s, p in zip(steps, success))
+        head = ["step", "eval/success_rate", "eval/return", "eval/episode_length"]
+        w.writerow(head + ["eval/wall_clock_s"] * (clock is not None))
+        for k, (s, p) in enumerate(zip(steps, success)):
+            w.writerow([s, p, 0.0, 10] + ([clock[k]] if clock is not None else []))
     with (run / "train.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["step", "time/steps_per_sec"])
@@ -459,3 +462,19 @@ def test_runs_of_one_method_in_different_folders_are_told_apart(tmp_path):
     assert (poi["y"], poi["p"]) == ("rad+is+vc [base]", 1.0)
     # one sweep as the root: no variant
     assert {r.label for r in load_runs(tmp_path / "base")} == {"rad+is+vc"}
+
+
+def test_minutes_to_first_80_from_the_eval_clock(tmp_path):
+    write_run(tmp_path, "lift", "full", 0, [0.0, 0.9, 1.0], clock=[60.0, 300.0, 420.0])
+    write_run(tmp_path, "lift", "full", 1, [0.0, 0.5, 0.8], clock=[60.0, 300.0, 900.0])
+    write_run(tmp_path, "lift", "rad", 0, [0.0, 0.0, 0.2])  # no clock logged
+    runs = {(r.method, r.seed): r for r in load_runs(tmp_path)}
+    assert runs["full", 0].first_80_minutes == pytest.approx(5.0)
+    assert runs["full", 1].first_80_minutes == pytest.approx(15.0)
+    assert math.isnan(runs["rad", 0].first_80_minutes)
+    eff = {r["method"]: r for r in build_report(tmp_path, 50)["efficiency"]}
+    assert eff["full"]["first_80_min"] == "10.0 ± 5.0 (2/2)"
+    assert eff["rad"]["first_80_min"] == "-"
+    # cut at 200 steps, seed 1 never reached 0.8
+    cut = {r["method"]: r for r in build_report(tmp_path, 50, max_step=200)["efficiency"]}
+    assert cut["full"]["first_80_min"] == "5.0 ± 0.0 (1/2)"

@@ -40,6 +40,9 @@ def test_loop_reaches_success_on_fake_env(tmp_path, fake_demos):
     assert max(summary["eval_success"]) >= 0.5  # the fake task is learnable in 400 steps
     evals = read_csv(tmp_path / "run" / "eval.csv")
     assert [float(r["eval/success_rate"]) for r in evals] == summary["eval_success"]
+    # wall-clock of each eval: increasing, and within the run's elapsed time
+    clock = [float(r["eval/wall_clock_s"]) for r in evals]
+    assert all(0 < a < b for a, b in zip(clock, clock[1:])) and clock[-1] <= summary["elapsed"]
     assert (tmp_path / "run" / "config.yaml").exists()
     import json
 

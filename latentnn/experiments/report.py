@@ -88,11 +88,11 @@ def run_rows(runs: list[RunResult]) -> list[dict[str, Any]]:
     return rows
 
 
-def _reached(values: list[float]) -> str:
+def _reached(values: list[float], digits: int = 0) -> str:
     got = [v for v in values if not math.isnan(v)]
     if not got:
         return f"not reached (0/{len(values)})"
-    return f"{_pm(got, 0)} ({len(got)}/{len(values)})"
+    return f"{_pm(got, digits)} ({len(got)}/{len(values)})"
 
 
 def _counts(values: list[int | None]) -> str:
@@ -136,6 +136,7 @@ def build_report(
             first = [r.first_success_step for r in fin]
             conv = [r.convergence_step for r in fin]
             to80 = [r.first_80_step for r in fin]
+            to80_min = [r.first_80_minutes for r in fin if r.eval_clock is not None]
             wall = [r.elapsed for r in fin if r.elapsed is not None]
             eff_rows.append(
                 {
@@ -146,6 +147,7 @@ def build_report(
                     "n_finished": len(fin),
                     "first_success": _reached(first) if fin else "-",
                     "first_80": _reached(to80) if fin else "-",
+                    "first_80_min": _reached(to80_min, 1) if to80_min else "-",
                     "convergence": _reached(conv) if fin else "-",
                     "wall_clock_min": _pm([w / 60 for w in wall], 1) if wall else "-",
                     "wall_clock_estimated": any(r.elapsed_estimated for r in fin),
@@ -272,8 +274,9 @@ def _markdown(
         "reached it (reached / finished). First success: first evaluation with success "
         "rate > 0. First >= 80%: first evaluation with success rate >= 0.8. Convergence: "
         "first evaluation from which every later evaluation has success rate >= 0.8, with "
-        "at least 3 of them. Wall-clock: minutes per run (~ = estimated from train.csv "
-        "throughput).",
+        "at least 3 of them. Minutes to first >= 80%: wall-clock at that evaluation (runs "
+        "that log `eval/wall_clock_s`). Wall-clock: minutes per run (~ = estimated from "
+        "train.csv throughput).",
         "",
     ]
     out += _table(
@@ -284,6 +287,7 @@ def _markdown(
             "demo steps",
             "steps to first success",
             "steps to first >= 80%",
+            "minutes to first >= 80%",
             "steps to convergence",
             "wall-clock (min)",
         ),
@@ -295,6 +299,7 @@ def _markdown(
                 r["demo_steps"],
                 r["first_success"],
                 r["first_80"],
+                r["first_80_min"],
                 r["convergence"],
                 ("~" if r["wall_clock_estimated"] and r["wall_clock_min"] != "-" else "")
                 + r["wall_clock_min"],

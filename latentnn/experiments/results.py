@@ -43,6 +43,9 @@ class RunResult:
     elapsed_estimated: bool
     num_demos: int | None
     demo_steps: int | None
+    eval_clock: np.ndarray | None = None
+    """float64 [E]: wall seconds of the run at each evaluation (``eval/wall_clock_s``);
+    None for runs logged without it."""
     variant: str = ""
     """Folders above a sweep's ``task/method/seedN`` under the report root (e.g. ``lr3e-4``
     for ``root/lr3e-4/lift/rad+is+vc/seed0``): runs of one method made with different
@@ -66,6 +69,14 @@ class RunResult:
     @property
     def first_80_step(self) -> float:
         return stats.steps_to_threshold(self.eval_steps, self.eval_success)
+
+    @property
+    def first_80_minutes(self) -> float:
+        """Wall-clock minutes to the first evaluation >= 0.8 (NaN if not reached or the
+        run did not log its clock)."""
+        if self.eval_clock is None:
+            return math.nan
+        return stats.steps_to_threshold(self.eval_clock, self.eval_success) / 60
 
     @property
     def convergence_step(self) -> float:
@@ -121,6 +132,9 @@ def load_run(path: Path) -> RunResult | None:
     evals = _rows(path / "eval.csv")
     eval_steps = np.array([int(float(r["step"])) for r in evals], dtype=np.int64)
     eval_success = np.array([float(r["eval/success_rate"]) for r in evals], dtype=np.float64)
+    eval_clock = None
+    if evals and all(r.get("eval/wall_clock_s") for r in evals):
+        eval_clock = np.array([float(r["eval/wall_clock_s"]) for r in evals], dtype=np.float64)
     train = _rows(path / "train.csv")
     steps = max([int(float(train[-1]["step"])) if train else 0, *eval_steps.tolist(), 0])
     done = read_json(path / DONE_FILE)
@@ -147,6 +161,7 @@ def load_run(path: Path) -> RunResult | None:
         steps=steps,
         eval_steps=eval_steps,
         eval_success=eval_success,
+        eval_clock=eval_clock,
         finished=finished,
         crashed=(path / ERROR_FILE).exists() and not finished,
         elapsed=elapsed,
@@ -173,6 +188,7 @@ def truncate(run: RunResult, max_step: int) -> RunResult:
         steps=min(run.steps, max_step),
         eval_steps=run.eval_steps[keep],
         eval_success=run.eval_success[keep],
+        eval_clock=None if run.eval_clock is None else run.eval_clock[keep],
         finished=reached,
         crashed=run.crashed and not reached,
         elapsed=elapsed,
