@@ -210,6 +210,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "env.image_size": 64,
         "env.crop_size": 56,
         "agent.hidden_dim": 256,
+        # Lift, rad+is+vc, 3 seeds each: first eval >= 0.8 at 2994 / 5383 / 5441 env steps
+        # with it vs 6351 / 8554 / not in 10k without (benchmarks/results/stability)
+        "agent.critic_layernorm": True,
         # four stride-2 layers leave a 2x2 map at crop 56; two keep 9x9 (as at 112)
         "agent.encoder_strides": "2,2,1,1",
         "latent.decoder_channels": 32,

@@ -55,14 +55,19 @@ def plot_task(task: str, rows: list[dict[str, float]], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
     for method in dict.fromkeys(r["method"] for r in rows):
         pts = [r for r in rows if r["method"] == method]
+        seeds = max(r["n"] for r in pts)
+        # draw only where every run has data: past the end of some runs' evals the
+        # mean of the rest is not the method's curve (the CSV keeps those points, with n)
+        pts = [r for r in pts if r["n"] == seeds]
         x = [r["step"] for r in pts]
         m = [r["mean"] for r in pts]
         lo = [max(0.0, r["mean"] - r["std"]) for r in pts]
         hi = [min(1.0, r["mean"] + r["std"]) for r in pts]
         color = COLORS.get(method)
-        seeds = max(r["n"] for r in pts)
-        ax.plot(x, m, color=color, label=f"{LABELS.get(method, method)} (n={seeds})", lw=1.6)
-        ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0)
+        (line,) = ax.plot(
+            x, m, color=color, label=f"{LABELS.get(method, method)} (n={seeds})", lw=1.6
+        )
+        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
     ax.set_title(task)
     ax.set_xlabel("env steps")
     ax.set_ylabel("eval success rate")
