@@ -32,6 +32,7 @@ RESUMABLE_KEYS = {
     "train.checkpoint_every",
     "train.video_every_evals",
     "train.fast_cpu",
+    "agent.encoder_chunk",  # how the encoder splits a batch: the same update
     "preset",
 }
 
@@ -68,13 +69,21 @@ def load_run_demos(cfg: Config, path: Path | None):
     return episodes
 
 
-def config_diff(saved: dict[str, Any], current: dict[str, Any], prefix: str = "") -> list[str]:
+def config_diff(
+    saved: dict[str, Any],
+    current: dict[str, Any],
+    prefix: str = "",
+    defaults: dict[str, Any] | None = None,
+) -> list[str]:
+    """The fields that differ, as lines. A field the checkpoint's config lacks (written
+    before the field existed) counts as its default, the behaviour of that older run."""
+    defaults = to_dict(Config()) if defaults is None else defaults
     out = []
     for key in sorted(set(saved) | set(current)):
         name = f"{prefix}{key}"
-        a, b = saved.get(key), current.get(key)
+        a, b = saved.get(key, defaults.get(key)), current.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
-            out += config_diff(a, b, f"{name}.")
+            out += config_diff(a, b, f"{name}.", defaults.get(key) or {})
         elif a != b and name not in RESUMABLE_KEYS:
             out.append(f"{name}: checkpoint {a!r} vs now {b!r}")
     return out

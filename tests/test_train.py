@@ -1,3 +1,4 @@
+import copy
 import csv
 import os
 import signal
@@ -98,6 +99,19 @@ def test_incompatible_checkpoint_refused(tmp_path, fake_demos):
     other = debug_config(**{"train.steps": 60, "agent.hidden_dim": 64})
     with pytest.raises(LatentnnError, match="agent.hidden_dim"):
         build_trainer(other, fake_demos, run, resume=True, progress=False)
+
+
+def test_config_diff_reads_fields_an_older_checkpoint_lacks_as_defaults():
+    from latentnn.config import to_dict
+    from latentnn.run import config_diff
+
+    cfg = to_dict(debug_config())
+    old = copy.deepcopy(cfg)
+    del old["agent"]["critic_layernorm"], old["agent"]["encoder_chunk"]  # older release
+    assert config_diff(old, cfg) == []  # plain Q heads then and now
+    cfg["agent"]["critic_layernorm"] = True
+    cfg["agent"]["encoder_chunk"] = 7  # a performance knob: resumable
+    assert config_diff(old, cfg) == ["agent.critic_layernorm: checkpoint False vs now True"]
 
 
 def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
