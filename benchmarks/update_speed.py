@@ -22,50 +22,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from latentnn.agent.sac import SACAgent
-from latentnn.config import make_config, value_bounds
+from latentnn.config import make_config
+from latentnn.experiments.bench import random_batch, sac_agent
 from latentnn.experiments.bench_output import write_dict_rows
-from latentnn.replay import ReplayBuffer
 from latentnn.runtime import cpu_supports_bf16
 
 OUT = Path(__file__).parent / "results"
-
-
-def make_agent(preset: str, fast: bool, block: int, dev: torch.device) -> SACAgent:
-    torch.manual_seed(0)
-    cfg = make_config(
-        preset, {"env.task": "fake", "train.method": "rad+is+vc", "agent.encoder_chunk": block}
-    )
-    s = cfg.env.image_size
-    return SACAgent(
-        cfg.agent,
-        (6, s, s),
-        7,
-        cfg.env.crop_size,
-        value_bounds(cfg),
-        dev,
-        autocast_dtype=torch.bfloat16 if fast else None,
-        channels_last=fast,
-    )
-
-
-def random_batches(preset: str, dev: torch.device, n: int = 4) -> list:
-    cfg = make_config(preset, {"env.task": "fake"})
-    s = cfg.env.image_size
-    rng = np.random.default_rng(0)
-    buf = ReplayBuffer((6, s, s), 7, 600, device=dev)
-    buf.start_episode(rng.integers(0, 256, (6, s, s), dtype=np.uint8))
-    for _ in range(500):
-        buf.add(rng.uniform(-1, 1, 7), -1.0, rng.integers(0, 256, (6, s, s), dtype=np.uint8), False)
-    return [buf.sample(cfg.replay.batch_size, 0.0, rng) for _ in range(n)]
 
 
 def time_settings(
     preset: str, settings: list[tuple[bool, int]], repeats: int, dev: torch.device
 ) -> dict[tuple[bool, int], list[float]]:
     """ms per update of each (fast, block) setting, ``repeats`` updates each."""
-    agents = {k: make_agent(preset, *k, dev) for k in settings}
-    batches = random_batches(preset, dev)
+    agents = {k: sac_agent(preset, dev, *k) for k in settings}
+    cfg = make_config(preset, {"env.task": "fake"})
+    batches = [
+        random_batch(cfg.replay.batch_size, cfg.env.image_size, dev, seed=k) for k in range(4)
+    ]
     for agent in agents.values():  # warm-up (oneDNN picks kernels on first use)
         for i in range(3):
             agent.update(batches[i % 4], i)

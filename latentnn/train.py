@@ -154,7 +154,7 @@ class Trainer:
         """Train until ``train.steps`` env steps; returns a summary dict."""
         cfg, c = self.cfg, self.counters
         t_cfg = cfg.train
-        started = self._started = time.perf_counter() - c.elapsed
+        self._started = time.perf_counter() - c.elapsed
         with _StopFlag() as stop:
             self._maybe_fit_model()
             obs = self._start_episode()
@@ -190,7 +190,7 @@ class Trainer:
                     if c.episode % t_cfg.eval_every == 0:
                         self._evaluate()
                     if c.step - last_ckpt >= t_cfg.checkpoint_every:
-                        c.elapsed = time.perf_counter() - started
+                        c.elapsed = time.perf_counter() - self._started
                         self.checkpoint()
                         last_ckpt = c.step
                     obs, ep_return, ep_len = self._start_episode(), 0.0, 0
@@ -202,7 +202,7 @@ class Trainer:
                 self.logger.progress(
                     c.step, ep=str(c.episode), success=f"{c.last_success_rate:.2f}"
                 )
-            c.elapsed = time.perf_counter() - started
+            c.elapsed = time.perf_counter() - self._started
             self._flush()
             self.checkpoint()
             interrupted = stop.signum is not None

@@ -157,7 +157,7 @@ class SACAgent:
         target = self.td_target(reward, batch.terminated, next_feat.float())
 
         self.critic_opt.zero_grad(set_to_none=True)
-        feats, q1s, critic_loss = [], [], 0.0
+        feats, q1s, losses = [], [], []
         for c in chunks:
             with self._autocast():
                 feat = self.encoder(obs[c]).float()
@@ -166,13 +166,13 @@ class SACAgent:
             # sum of squares / B per block: the blocks add up to the batch's MSE
             loss = ((q1 - target[c]).pow(2).sum() + (q2 - target[c]).pow(2).sum()) / len(target)
             loss.backward()
-            critic_loss += loss.item()
+            losses.append(loss.detach())
             feats.append(feat.detach())
             q1s.append(q1.detach())
         self.critic_opt.step()
         feat, q = torch.cat(feats), torch.cat(q1s)
         metrics.update(
-            critic_loss=critic_loss,
+            critic_loss=torch.stack(losses).sum().item(),
             q_mean=q.mean().item(),
             target_mean=target.mean().item(),
             reward_mean=reward.mean().item(),

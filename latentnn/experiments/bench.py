@@ -17,7 +17,6 @@ that folder is not a package).
 from __future__ import annotations
 
 import contextlib
-import copy
 import importlib
 import importlib.util
 import io
@@ -203,31 +202,42 @@ def bench_env(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
 
 
 # ---- sac --------------------------------------------------------------------------
+def sac_agent(preset: str, device: torch.device, fast: bool, encoder_chunk: int = 0):
+    """A seeded rad+is+vc agent of ``preset`` for the fake task's [6, S, S] frames, fp32 or
+    the fast path (bf16 autocast + channels_last); also benchmarks/update_speed.py's."""
+    from latentnn.agent.sac import SACAgent
+
+    cfg = make_config(
+        preset,
+        {"env.task": "fake", "train.method": "rad+is+vc", "agent.encoder_chunk": encoder_chunk},
+    )
+    size = cfg.env.image_size
+    torch.manual_seed(0)
+    return SACAgent(
+        cfg.agent,
+        (6, size, size),
+        ACTION_DIM,
+        cfg.env.crop_size,
+        value_bounds(cfg),
+        device,
+        autocast_dtype=torch.bfloat16 if fast else None,
+        channels_last=fast,
+    )
+
+
 def bench_sac(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
-    # benchmarks/update_speed.py's time_updates always picks CUDA when present, so it
-    # cannot time the CPU paths on a GPU machine; this builds the agent per device.
-    from latentnn.agent.sac import CPU_ENCODER_CHUNK, SACAgent
+    # benchmarks/update_speed.py picks CUDA when present, so it cannot time the CPU
+    # paths on a GPU machine; this builds the agent per device.
+    from latentnn.agent.sac import CPU_ENCODER_CHUNK
 
     for preset in s.presets:
-        base = make_config(preset, {"env.task": "fake", "train.method": "rad+is+vc"})
-        size, b = base.env.image_size, base.replay.batch_size
+        cfg = make_config(preset, {"env.task": "fake"})
+        size, b = cfg.env.image_size, cfg.replay.batch_size
         for device, fast in compute_paths(notes):
             # on CPU, where a batch is split into encoder blocks, also one pass over it
             chunks = (0, b) if device.type == "cpu" and b > CPU_ENCODER_CHUNK else (0,)
             for chunk in chunks:
-                cfg = copy.deepcopy(base)
-                cfg.agent.encoder_chunk = chunk
-                torch.manual_seed(0)
-                agent = SACAgent(
-                    cfg.agent,
-                    (6, size, size),
-                    ACTION_DIM,
-                    cfg.env.crop_size,
-                    value_bounds(cfg),
-                    device,
-                    autocast_dtype=torch.bfloat16 if fast else None,
-                    channels_last=fast,
-                )
+                agent = sac_agent(preset, device, fast, chunk)
                 batch = random_batch(b, size, device)
                 n = s.updates_per_repeat
 
