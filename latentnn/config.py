@@ -16,7 +16,15 @@ from latentnn.errors import LatentnnError
 
 METHODS = ("rad", "rad+is", "rad+is+vc", "full")
 # p_d per task (paper appendix, Table "p_d"); tasks not listed use 0.15
-DEMO_FRACTION = {"lift": 0.15, "door": 0.15, "stack": 0.15, "move_can": 0.2, "pointmaze": 0.15}
+DEMO_FRACTION = {
+    "lift": 0.15,
+    "door": 0.15,
+    "stack": 0.15,
+    "move_can": 0.2,
+    "pointmaze": 0.15,
+    "pointmaze_medium": 0.15,
+    "pointmaze_large": 0.15,
+}
 
 
 @dataclass
@@ -103,8 +111,16 @@ class ReplayConfig:
 class LatentConfig:
     latent_dim: int = 16
     """Dimension of the latent state z."""
+    recipe: str = "paper"
+    """How the model is trained: ``paper`` (the paper's text: lr 4e-3, model every
+    model_every steps, plateau stop) or ``release`` (the authors' v1.0 code: lr 1e-4,
+    strides 2,2,2, no MLP LayerNorm, cov + 0.01 I, retrain every 300 env steps until
+    one batch's 0.5 MSE(o) + 0.5 MSE(o') < 0.01 or 5000 updates). A recipe only sets
+    fields not given explicitly (``RECIPES`` below)."""
     encoder_channels: int = 32
     """Conv channels of the model encoder (3 conv layers with LayerNorm)."""
+    encoder_strides: str = "2,1,1"
+    """Stride of each of the 3 model-encoder conv layers (release: 2,2,2)."""
     encoder_layernorm: bool = True
     """LayerNorm after the model encoder's first Linear (keeps its ReLUs alive at lr 4e-3;
     not in the paper's appendix)."""
@@ -127,6 +143,12 @@ class LatentConfig:
     decoder_std: float = 1.0
     """Std of the Gaussian decoder p(o|z) on pixels scaled to [0, 1] (1 = unit variance);
     the NLL is sum((x_hat - x)^2) / (2 std^2) per image. <= 0: one learned std."""
+    cov_noise: float = 0.0
+    """Added to the predicted covariance: Sigma' = A Sigma A^T + cov_noise * I (release:
+    0.01); keeps the dynamics KL finite when Sigma shrinks."""
+    stop_mse: float = 0.0
+    """Stop a phase at the first update whose batch has 0.5 MSE(o) + 0.5 MSE(o') (per
+    pixel, [0, 1] scale) below this (release: 0.01); 0 = off (held-out plateau rule)."""
     model_every: int = 5000
     """Retrain the model every this many env steps (paper: 5000 sim, 300 real robot)."""
     max_updates: int = 3000
@@ -153,6 +175,12 @@ class ExploreConfig:
     """r_e: exploration reward at a terminal demo state (|r_e| <= |r_live|)."""
     squared: bool = False
     """Compare squared distances against the mean squared step (authors' release)."""
+    match: str = "paper"
+    """Nearest-demo matching: ``paper`` (o' centre-cropped, demo states o_0..o_T,
+    epsilon = mean consecutive distance over all demo steps, d <= epsilon) or
+    ``release`` (the authors' code: o' with the batch's random crop, demo states
+    o_1..o_T, epsilon = mean over demos of each demo's mean squared consecutive
+    distance, d^2 < epsilon; implies squared distances)."""
     cache_latents: bool = True
     """Cache o' latents per replay slot, re-encoding only after a model update or an
     overwrite (benchmarks/results/explore_cost.md); False = encode every o' at sample time."""
@@ -256,6 +284,26 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+# Override sets for the latent model and its bonus, applied after the preset and before
+# explicit overrides (so a flag always wins). ``paper`` = the field defaults.
+RECIPES: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "release": {
+        "latent.lr": 1e-4,
+        "latent.encoder_strides": "2,2,2",
+        "latent.encoder_layernorm": False,
+        "latent.decoder_std": 1.0,
+        "latent.dynamics_weight": 1.0,
+        "latent.next_recon_weight": 1.0,
+        "latent.cov_noise": 0.01,
+        "latent.stop_mse": 0.01,
+        "latent.max_updates": 5000,
+        "latent.model_every": 300,
+        "explore.match": "release",
+    },
+}
+
+
 def sections(cfg: Config) -> dict[str, Any]:
     return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "preset"}
 
@@ -294,7 +342,11 @@ def make_config(preset: str = "paper", overrides: dict[str, Any] | None = None) 
     if preset not in PRESETS:
         raise LatentnnError(f"unknown preset {preset!r}: choose one of {', '.join(PRESETS)}")
     cfg = Config(preset=preset)
-    for key, value in {**PRESETS[preset], **(overrides or {})}.items():
+    merged = {**PRESETS[preset], **(overrides or {})}
+    recipe = str(merged.get("latent.recipe", cfg.latent.recipe))
+    if recipe not in RECIPES:
+        raise LatentnnError(f"unknown latent.recipe {recipe!r}: choose one of {', '.join(RECIPES)}")
+    for key, value in {**PRESETS[preset], **RECIPES[recipe], **(overrides or {})}.items():
         set_dotted(cfg, key, value)
     return resolve(cfg)
 
@@ -349,6 +401,18 @@ def validate(cfg: Config) -> None:
             f"replay.demo_fraction must be in [0, 1], got {cfg.replay.demo_fraction}"
         )
     strides(cfg.agent.encoder_strides)
+    if len(strides(cfg.latent.encoder_strides)) != 3:
+        raise LatentnnError(
+            f"latent.encoder_strides needs 3 values, got {cfg.latent.encoder_strides!r}"
+        )
+    if cfg.latent.recipe not in RECIPES:
+        raise LatentnnError(
+            f"unknown latent.recipe {cfg.latent.recipe!r}: choose one of {', '.join(RECIPES)}"
+        )
+    if cfg.explore.match not in ("paper", "release"):
+        raise LatentnnError(f"explore.match must be paper or release, got {cfg.explore.match!r}")
+    if cfg.latent.cov_noise < 0 or cfg.latent.stop_mse < 0:
+        raise LatentnnError("latent.cov_noise and latent.stop_mse must be >= 0")
     if not 0.0 < cfg.agent.gamma < 1.0:
         raise LatentnnError(f"agent.gamma must be in (0, 1), got {cfg.agent.gamma}")
     for name, value in (
@@ -358,6 +422,7 @@ def validate(cfg: Config) -> None:
         ("train.eval_every", cfg.train.eval_every),
         ("train.checkpoint_every", cfg.train.checkpoint_every),
         ("latent.model_every", cfg.latent.model_every),
+        ("latent.max_updates", cfg.latent.max_updates),
     ):
         if value < 1:
             raise LatentnnError(f"{name} must be >= 1, got {value}")

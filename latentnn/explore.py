@@ -8,6 +8,16 @@ For a sampled transition (o, a, o', r, d):
 with (i*, t*) the nearest demo observation under ADM. The reward depends on the
 *current* encoder, so it is computed when the batch is sampled, never stored.
 
+``ExploreConfig.match`` picks the definition of the match (latentnn.latent.metric):
+``paper`` embeds o' with the centre crop and tests d <= epsilon; ``release`` (the
+authors' LaNE v1.0 code) embeds o' with a RAD random crop, indexes o_1..o_T only and
+tests d^2 < epsilon. The release crops o' with the SAC batch's own random crop;
+our SAC update crops inside the agent, so here each replay slot gets one fixed
+random crop per model version instead (``slot_crop_offsets``: a hash of
+(seed, model version, slot)). It depends on nothing else (not on the batch, its
+order or its other rows), so the per-slot cache below stays exact: a cached latent
+equals re-encoding that frame with that crop under that model.
+
 Encoding o' is the expensive part. Measured at the cpu-preset size (64 px, crop
 56, batch 128, 2 shared cores, low load): encoding 128 o' takes 29-34 ms, about
 as long as a whole cpu-preset SAC update (32-38 ms, bf16 + channels_last), while
@@ -26,14 +36,40 @@ model version, and the result equals what the current encoder gives
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
+from latentnn.augment import crop_at
 from latentnn.config import ExploreConfig
 from latentnn.latent.metric import DemoIndex
 from latentnn.latent.model import LatentModel
 from latentnn.replay import Batch
 
 FINGERPRINT_SEED = 2024
+_U64 = (1 << 64) - 1
+
+
+def _mix64(x: np.ndarray) -> np.ndarray:
+    """splitmix64 step on a uint64 array (wrapping arithmetic): a bijective, well-mixed hash."""
+    with np.errstate(over="ignore"):
+        x = x + np.uint64(0x9E3779B97F4A7C15)
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return x ^ (x >> np.uint64(31))
+
+
+def slot_crop_offsets(
+    slots: torch.Tensor, version: int, seed: int, span_h: int, span_w: int
+) -> tuple[list[int], list[int]]:
+    """Crop offsets (top in [0, span_h), left in [0, span_w)) of replay ``slots`` (int64
+    [B]) under model ``version``: a hash of (seed, version, slot) only, so a slot keeps
+    its crop for a whole model version whatever batch it is drawn in."""
+    key = _mix64(np.array([seed & _U64], dtype=np.uint64))
+    key = _mix64(key ^ np.uint64(int(version) & _U64))
+    h = _mix64(key ^ slots.detach().cpu().numpy().astype(np.uint64))
+    top = (h % np.uint64(span_h)).astype(np.int64).tolist()
+    left = ((h >> np.uint64(32)) % np.uint64(span_w)).astype(np.int64).tolist()
+    return top, left
 
 
 def dense_reward(
@@ -45,9 +81,17 @@ def dense_reward(
     T_star: torch.Tensor,
     alpha: float,
     bonus: float,
+    strict: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Paper Eq. "demo_reward". All [B]; returns (r_dense float32 [B], bonus float32 [B])."""
-    close = (dist <= epsilon) & (terminated == 0)
+    """Paper Eq. "demo_reward". All [B]; returns (r_dense float32 [B], bonus float32 [B]).
+
+    ``strict``: the bonus test is ``dist < epsilon`` (release) instead of ``<=`` (paper).
+    """
+    inside = dist < epsilon if strict else dist <= epsilon
+    close = inside & (terminated == 0)
+    # Steps to go T* - t* as in the paper (t* the matched state's index in its demo, T*
+    # that demo's length). The release uses the power T - t* + 1 (one extra factor
+    # alpha = 0.98 everywhere); we keep the paper's T - t* in both modes.
     steps_to_go = (T_star - t_star).to(torch.float64)
     scale = torch.pow(torch.tensor(alpha, dtype=torch.float64), steps_to_go) * bonus
     extra = torch.where(close, scale, torch.zeros_like(scale)).to(torch.float32)
@@ -121,8 +165,9 @@ class SlotCache:
 
     def lookup(self, slots: torch.Tensor, next_obs: torch.Tensor, compute) -> tuple:
         """(latents [B, d], dist [B], t_star [B], T_star [B]) for ``next_obs`` (uint8
-        [B, 6, H, W]) of transitions at ``slots`` (int64 [B]); ``compute(obs_u8)``
-        returns that tuple for the stale rows only and is called on those alone."""
+        [B, 6, H, W]) of transitions at ``slots`` (int64 [B]); ``compute(obs_u8, slots)``
+        returns that tuple for the stale rows only and is called on those alone. The
+        result may depend on the slot (release crops) but on nothing else of the batch."""
         if self._fp is None:
             self._fp = FrameFingerprint(next_obs[0].numel(), self.device)
         slots = slots.to(self.device)
@@ -134,7 +179,7 @@ class SlotCache:
         self.misses += int(stale.numel())
         if stale.numel():
             rows = slots[stale]
-            for name, value in zip(self.FIELDS, compute(next_obs[stale])):
+            for name, value in zip(self.FIELDS, compute(next_obs[stale], rows)):
                 getattr(self, name)[rows] = value
             self.fingerprint[rows] = fp[stale]
             self.slot_version[rows] = self.version
@@ -145,9 +190,10 @@ class ExplorationReward:
     """Reward hook for the SAC update: ``hook(batch) -> (r_dense float32 [B], metrics)``.
 
     model: the latent model whose encoder defines ADM; index: the demo index built
-    on it; cache: cache o' latents per slot (default ``cfg.cache_latents``) or
-    encode every o' at sample time. Call ``on_model_update()`` after each model
-    training phase.
+    on it (its ``match`` must be ``cfg.match``); cache: cache o' latents per slot
+    (default ``cfg.cache_latents``) or encode every o' at sample time; crop_seed:
+    seeds the per-slot crops of ``match="release"``. Call ``on_model_update()`` after
+    each model training phase.
     """
 
     def __init__(
@@ -157,15 +203,22 @@ class ExplorationReward:
         cfg: ExploreConfig,
         crop_size: int,
         cache: bool | None = None,
+        crop_seed: int = 0,
     ) -> None:
         if crop_size != model.crop_size:
             raise ValueError(f"crop_size {crop_size} differs from the model's {model.crop_size}")
-        if index.squared != cfg.squared:
+        if getattr(index, "match", "paper") != cfg.match:
+            raise ValueError(f"DemoIndex.match must match ExploreConfig.match ({cfg.match!r})")
+        if cfg.match == "paper" and index.squared != cfg.squared:
             raise ValueError("DemoIndex.squared must match ExploreConfig.squared")
         self.model = model
         self.index = index
         self.cfg = cfg
         self.crop_size = int(crop_size)
+        self.release = cfg.match == "release"
+        self.crop_seed = int(crop_seed)
+        # the model version the release crops are drawn for (``on_model_update``)
+        self.model_version = 0
         self.use_cache = cfg.cache_latents if cache is None else bool(cache)
         self.cache = SlotCache(model.latent_dim, index.device)
 
@@ -174,17 +227,33 @@ class ExplorationReward:
         with torch.autocast(obs_u8.device.type, enabled=False):
             return self.model.embed(obs_u8.to(self.index.device))
 
-    def _match(self, obs_u8: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def crop(self, obs_u8: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
+        """The release's query crop: each row's fixed random crop for its slot under the
+        current model version (uint8 [B, 6, H, W] -> [B, 6, crop, crop])."""
+        h, w = obs_u8.shape[-2:]
+        top, left = slot_crop_offsets(
+            slots,
+            self.model_version,
+            self.crop_seed,
+            h - self.crop_size + 1,
+            w - self.crop_size + 1,
+        )
+        return crop_at(obs_u8, self.crop_size, top, left)
+
+    def _match(self, obs_u8: torch.Tensor, slots: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        if self.release:
+            # already crop-sized: the model's centre crop in ``embed`` is then the identity
+            obs_u8 = self.crop(obs_u8, slots)
         z = self._encode(obs_u8)
         return (z, *self.index.nearest(z))
 
     @torch.no_grad()
     def match(self, batch: Batch) -> tuple[torch.Tensor, ...]:
         """For each o' of the batch, with the current encoder: (latent [B, d], ADM to the
-        nearest demo state [B], its t* [B], its demo's T* [B])."""
+        nearest demo state [B] (squared in release mode), its t* [B], its demo's T* [B])."""
         if self.use_cache:
             return self.cache.lookup(batch.index, batch.next_obs, self._match)
-        return self._match(batch.next_obs)
+        return self._match(batch.next_obs, batch.index)
 
     @torch.no_grad()
     def __call__(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
@@ -199,21 +268,34 @@ class ExplorationReward:
             T_star,
             self.cfg.alpha,
             self.cfg.bonus,
+            strict=self.index.strict,
         )
+        got = extra != 0
         metrics = {
-            "explore/bonus_rate": float((extra != 0).float().mean()),
+            "explore/bonus_rate": float(got.float().mean()),
             "explore/mean_bonus": float(extra.mean()),
             "explore/epsilon": float(self.index.epsilon),
             # steps to success of the nearest demo state, over the whole batch
             "explore/mean_steps_to_goal": float((T_star - t_star).float().mean()),
-            "explore/mean_distance": float(dist.mean()),
+            "explore/mean_distance": float(dist.mean()),  # squared in release mode
         }
+        # the same rate over the batch's online / demo rows alone (left out of a batch
+        # with no such row, so the loop's mean over updates only sees real rates)
+        is_demo = batch.is_demo.to(got.device)
+        for name, rows in (("online", ~is_demo), ("demo", is_demo)):
+            if bool(rows.any()):
+                metrics[f"explore/{name}_bonus_rate"] = float(got[rows].float().mean())
         if self.use_cache:
             total = self.cache.hits + self.cache.misses
             metrics["explore/cache_hit_rate"] = self.cache.hits / max(total, 1)
         return reward.to(dev), metrics
 
-    def on_model_update(self) -> None:
-        """Re-encode the demos (new latents and epsilon) and drop cached entries."""
+    def on_model_update(self, version: int | None = None) -> None:
+        """Re-encode the demos (new latents and epsilon) and drop cached entries.
+
+        version: the new model version the release crops are drawn for (e.g. the model's
+        total update count, which a checkpoint keeps, so a resumed run draws the same
+        crops); default: the previous version + 1."""
+        self.model_version = self.model_version + 1 if version is None else int(version)
         self.index.refresh()
         self.cache.invalidate()

@@ -90,6 +90,21 @@ class Logger:
         self._bar.set_postfix(self._postfix, refresh=False)
         self._bar.refresh() if step == self._bar.total else self._bar.update(0)
 
+    def sub_bar(self, total: int, desc: str, unit: str = "it") -> tqdm:
+        """A second bar below the main one for a sub-task (e.g. a latent-model phase):
+        shown only when the main bar is, erased when closed (``leave=False``), so the main
+        bar keeps its line and ``message`` still prints above both."""
+        return tqdm(
+            total=total,
+            desc=desc,
+            unit=unit,
+            dynamic_ncols=True,
+            disable=self._bar.disable,
+            mininterval=1.0,
+            position=1,
+            leave=False,
+        )
+
     def message(self, text: str) -> None:
         self._bar.write(text)
 

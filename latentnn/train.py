@@ -35,7 +35,9 @@ class Agent(Protocol):
 class ModelStage(Protocol):
     """Latent model + exploration reward: retrained on a schedule by the loop."""
 
-    def fit(self, buffer: ReplayBuffer, rng: np.random.Generator) -> dict[str, float]: ...
+    def fit(
+        self, buffer: ReplayBuffer, rng: np.random.Generator, progress=None
+    ) -> dict[str, float]: ...
     def state_dict(self) -> dict: ...
     def load_state_dict(self, state: dict) -> None: ...
 
@@ -234,12 +236,33 @@ class Trainer:
             self.logger.message(
                 f"step {c.step}: training the latent model on {len(self.buffer)} transitions"
             )
-            metrics = self.model_stage.fit(self.buffer, self.rng)
+            from latentnn.latent.trainer import STOP_REASONS
+
+            bar = self.logger.sub_bar(self.cfg.latent.max_updates, "latent model", "upd")
+
+            def progress(updates: int, m: dict[str, float]) -> None:
+                if bar.disable:
+                    return
+                bar.set_postfix(
+                    loss=f"{m.get('loss', float('nan')):.4g}",
+                    mse=f"{m.get('mse', float('nan')):.4f}",
+                    refresh=False,
+                )
+                bar.update(updates - bar.n)
+
+            try:
+                metrics = self.model_stage.fit(self.buffer, self.rng, progress=progress)
+                code = metrics.get("model/stop_reason")
+                reason = STOP_REASONS[int(code)] if code is not None else "?"
+                if not bar.disable:
+                    bar.set_postfix_str(", ".join(filter(None, (bar.postfix, f"stop={reason}"))))
+            finally:
+                bar.close()
             c.last_model_step = c.step
             self.logger.log(metrics, c.step)
             self.logger.message(
                 f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "
-                f"{metrics.get('model/seconds', 0.0):.0f} s, held-out loss "
+                f"{metrics.get('model/seconds', 0.0):.0f} s (stop: {reason}), held-out loss "
                 f"{metrics.get('model/val_loss', float('nan')):.1f}, epsilon "
                 f"{metrics.get('model/epsilon', float('nan')):.3g}"
             )

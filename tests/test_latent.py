@@ -508,29 +508,40 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
         out_csv=out,
         preset="debug",
         max_updates=20,
-        num_random=3,
+        num_random=24,
         random_len=8,
         num_scripted=2,
+        num_pairs=12,
         make_env_fn=lambda size, seed: FakeMaze(image_size=size, seed=seed),
         # a tiny, briefly trained unit-variance model can collapse to one latent
         overrides={"latent.decoder_std": 0.1},
         log=None,
     )
     by = {r["metric"]: r for r in rows}
-    assert list(by) == ["ground_truth", "pixel", "vae", "adm"]
+    assert list(by) == ["ground_truth", "geodesic", "pixel", "vae", "adm"]
     assert by["ground_truth"]["d_ab"] == pytest.approx(0.5)
     assert by["ground_truth"]["d_ac"] == pytest.approx(2.0)
     assert by["ground_truth"]["ratio"] == pytest.approx(0.25)
     assert by["ground_truth"]["ratio_std"] == pytest.approx(0.0)
     env = FakeMaze(image_size=32)
     obs = {
-        k: dt.blank_second_camera(env.place(xy)).astype(np.float64) / 255
+        k: dt.select_cameras(env.place(xy), "top").astype(np.float64) / 255
         for k, xy in dt.STATES.items()
     }
     pix_ab = np.linalg.norm(obs["a"] - obs["b"])
     pix_ac = np.linalg.norm(obs["a"] - obs["c"])
     assert by["pixel"]["d_ab"] == pytest.approx(pix_ab)
     assert by["pixel"]["ratio"] == pytest.approx(pix_ab / pix_ac)
+    assert obs["a"].shape[0] == 3  # the top camera alone
+    # the geodesic row: exact along the straight a-b segment, round the wall to c
+    assert by["geodesic"]["d_ab"] == pytest.approx(0.5)
+    assert by["geodesic"]["ratio"] == pytest.approx(0.106, abs=0.005)
+    assert by["geodesic"]["geodesic_spearman"] == 1.0
+    # Euclidean distance ranks pairs much like the path length does, but not exactly
+    assert 0.3 < by["ground_truth"]["geodesic_spearman"] < 1.0
+    for m in ("pixel", "vae", "adm"):
+        assert -1.0 <= by[m]["geodesic_spearman"] <= 1.0
+    assert by["adm"]["updates"] >= 1 and math.isnan(by["pixel"]["updates"])
     for m in ("vae", "adm"):
         assert by[m]["d_ac"] > 0 and np.isfinite(by[m]["ratio"])
         assert by[m]["paper_ratio"] == dt.PAPER_RATIOS[m]

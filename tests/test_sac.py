@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from latentnn.agent.augment import center_crop, random_crop
+from latentnn.augment import center_crop, random_crop
 from tests.helpers import debug_config, fake_buffer, make_agent
 
 

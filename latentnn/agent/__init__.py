@@ -1,1 +1,1 @@
-"""Pixel SAC: networks, augmentation, update."""
+"""Pixel SAC: networks and update (the crops live in latentnn.augment)."""

@@ -13,8 +13,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from latentnn.agent.augment import center_crop, random_crop
 from latentnn.agent.networks import Actor, Critic, Encoder
+from latentnn.augment import center_crop, random_crop
 from latentnn.config import AgentConfig, strides
 from latentnn.replay import Batch
 

@@ -35,9 +35,11 @@ class Episode:
     def validate(self) -> None:
         """Raise ValueError if the arrays disagree in length or dtype."""
         t = self.length
-        if self.obs.dtype != np.uint8 or self.obs.ndim != 4 or self.obs.shape[1] != 6:
+        # 6 channels = two cameras (every task); 3 = one camera (the distance table)
+        if self.obs.dtype != np.uint8 or self.obs.ndim != 4 or self.obs.shape[1] not in (3, 6):
             raise ValueError(
-                f"obs must be uint8 [T+1, 6, H, W], got {self.obs.dtype}{self.obs.shape}"
+                f"obs must be uint8 [T+1, 6, H, W] (or 3 channels for one camera), got "
+                f"{self.obs.dtype}{self.obs.shape}"
             )
         if self.obs.shape[0] != t + 1:
             raise ValueError(f"obs has {self.obs.shape[0]} frames for {t} actions (need T+1)")

@@ -44,6 +44,8 @@ _POLICIES: dict[str, tuple[str, str]] = {
     "stack": ("latentnn.demos.scripted_robosuite", "StackPolicy"),
     "move_can": ("latentnn.demos.scripted_robosuite", "MoveCanPolicy"),
     "pointmaze": ("latentnn.demos.scripted_pointmaze", "PointMazePolicy"),
+    "pointmaze_medium": ("latentnn.demos.scripted_pointmaze", "PointMazePolicy"),
+    "pointmaze_large": ("latentnn.demos.scripted_pointmaze", "PointMazePolicy"),
 }
 
 

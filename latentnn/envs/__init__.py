@@ -19,6 +19,10 @@ TASKS: dict[str, tuple[str, str, int]] = {
     "stack": ("latentnn.envs.robosuite_tasks", "StackEnv", 80),
     "move_can": ("latentnn.envs.robosuite_tasks", "MoveCanEnv", 120),
     "pointmaze": ("latentnn.envs.pointmaze", "PointMazeEnv", 100),
+    # ours, not the paper's: ~1.2 x the scripted policy's median length
+    # (latentnn.envs.pointmaze.MEDIUM_MAX_STEPS / LARGE_MAX_STEPS)
+    "pointmaze_medium": ("latentnn.envs.pointmaze", "PointMazeMediumEnv", 72),
+    "pointmaze_large": ("latentnn.envs.pointmaze", "PointMazeLargeEnv", 122),
     "fake": ("latentnn.envs.fake", "FakeImageEnv", 20),
 }
 

@@ -352,9 +352,9 @@ def loop_run(cfg, demos: Path, run_dir: Path) -> tuple[float, float]:
     if stage is not None:
         fit = stage.fit
 
-        def timed_fit(buffer, rng):
+        def timed_fit(buffer, rng, progress=None):
             t0 = time.perf_counter()
-            out = fit(buffer, rng)
+            out = fit(buffer, rng, progress=progress)
             if "fitted" not in marks:
                 marks.update(fitted=1, fit_s=time.perf_counter() - t0, start=time.perf_counter())
             return out

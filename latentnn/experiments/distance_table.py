@@ -1,13 +1,20 @@
 """The paper's PointMaze distance table (Table "point_maze", DESIGN.md "PointMaze check").
 
-Per seed: collect PointMaze transitions (random-start, random-action episodes
-plus scripted-policy episodes), train a plain VAE (same encoder/decoder, no
-dynamics: ``dynamics_weight = next_recon_weight = 0``) and the ADM model, both
-without augmentation (crop = image), then compare four distances between the
-observations of a = (0.8, 0.8), b = (0.8, 1.3), c = (2.8, 0.8) (D4RL maze2d
-coordinates): ground-truth L2, pixel L2, VAE latent L2 and ADM.
+Per seed: collect PointMaze transitions (uniform random free starts with i.i.d.
+random 2-D actions, plus scripted-policy episodes), train a plain VAE (same
+encoder/decoder, no dynamics: ``dynamics_weight = next_recon_weight = 0``) and
+the ADM model with the same budget, both without augmentation (crop = image),
+then compare distances between the observations of a = (0.8, 0.8),
+b = (0.8, 1.3), c = (2.8, 0.8) (D4RL maze2d coordinates, or ``states``):
+ground-truth L2, geodesic (shortest free path), pixel L2, VAE latent L2 and ADM.
+Beyond the three states, each metric's Spearman rank correlation with the
+geodesic distance over ``num_pairs`` random pairs of free states says whether it
+is dynamics-aware everywhere (``geodesic_spearman``).
 
-    nice .venv/bin/python -m latentnn.experiments.distance_table --seeds 3 --image-size 32
+The observation is the top-down camera alone (3 channels, as in the paper's
+figure), unless ``cameras="both"``.
+
+    nice .venv/bin/latentnn distance-table --seeds 3 --image-size 72 --recipe release
 """
 
 from __future__ import annotations
@@ -26,14 +33,35 @@ import torch
 from latentnn.config import LatentConfig, make_config
 from latentnn.demos.collect import rollout
 from latentnn.demos.episode import Episode
+from latentnn.errors import LatentnnError
 from latentnn.latent.model import LatentModel
-from latentnn.latent.trainer import ModelTrainer
+from latentnn.latent.trainer import STOP_REASONS, ModelTrainer
 from latentnn.replay import ReplayBuffer
 
 STATES = {"a": (0.8, 0.8), "b": (0.8, 1.3), "c": (2.8, 0.8)}
-PAPER_RATIOS = {"ground_truth": 0.25, "pixel": 0.982, "vae": 11.76, "adm": 0.484}
+PAPER_RATIOS = {
+    "ground_truth": 0.25,
+    "geodesic": math.nan,
+    "pixel": 0.982,
+    "vae": 11.76,
+    "adm": 0.484,
+}
+#: the paper's Pixel L2 row (one 3-channel image in [0, 1]): the calibration target
+PAPER_PIXEL = (4.10, 4.18)
 METRICS = tuple(PAPER_RATIOS)
-COLUMNS = ("metric", "d_ab", "d_ac", "ratio", "ratio_std", "paper_ratio", "latent_spread")
+LEARNED = ("vae", "adm")
+COLUMNS = (
+    "metric",
+    "d_ab",
+    "d_ac",
+    "ratio",
+    "ratio_std",
+    "paper_ratio",
+    "latent_spread",
+    "geodesic_spearman",
+    "geodesic_spearman_std",
+    "updates",
+)
 # A model whose latent means vary less than this across the data (mean per-dimension
 # std) ignores its input: its distances, and their ratio, carry no information.
 COLLAPSED_SPREAD = 1e-3
@@ -52,14 +80,57 @@ def make_policy(env: Any, rng: np.random.Generator):
     return PointMazePolicy(env, rng)
 
 
-def random_reset_options(env: Any, rng: np.random.Generator) -> dict[str, Any]:
-    """Start at a uniformly random free position of the U-maze (world coordinates)."""
+def random_free_xy(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random free ball position of the U-maze (world coordinates)."""
     from latentnn.envs.pointmaze import is_free
 
     while True:
         xy = rng.uniform(-2.5, 2.5, 2)
         if is_free(xy):
-            return {"pos": xy}
+            return xy
+
+
+def random_reset_options(env: Any, rng: np.random.Generator) -> dict[str, Any]:
+    """Start at a uniformly random free position of the U-maze (world coordinates)."""
+    return {"pos": random_free_xy(rng)}
+
+
+def check_state(d4rl_xy) -> None:
+    """Refuse (one line) a D4RL position where the ball would touch a wall."""
+    from latentnn.envs.pointmaze import d4rl_to_xy, is_free
+
+    if not is_free(d4rl_to_xy(d4rl_xy)):
+        raise LatentnnError(
+            f"state {tuple(float(v) for v in d4rl_xy)} is inside a wall or outside the U-maze "
+            "(D4RL maze2d coordinates; free cells span about 0.5-3.1): pick a free position"
+        )
+
+
+def parse_states(text: str) -> dict[str, tuple[float, float]]:
+    """``"x,y;x,y;x,y"`` (D4RL maze2d coordinates of a, b, c) -> {a, b, c: (x, y)};
+    a malformed triple or a state in a wall is one clear error."""
+    parts = [p.strip() for p in text.split(";") if p.strip()]
+    try:
+        pts = [tuple(float(v) for v in p.split(",")) for p in parts]
+    except ValueError:
+        pts = []
+    if len(pts) != 3 or any(len(p) != 2 for p in pts):
+        raise LatentnnError(f"--states needs three 'x,y' positions separated by ';', got {text!r}")
+    for p in pts:
+        check_state(p)
+    return dict(zip("abc", pts))
+
+
+class RandomActions:
+    """i.i.d. uniform actions on the two force dimensions; the unused five stay zero."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+
+    def __call__(self, obs, info) -> np.ndarray:
+        a = np.zeros(7, np.float32)
+        a[:2] = self.rng.uniform(-1, 1, 2)
+        return a
 
 
 def run_episode(env, act, rng, options: dict[str, Any], max_steps: int) -> Episode:
@@ -67,41 +138,23 @@ def run_episode(env, act, rng, options: dict[str, Any], max_steps: int) -> Episo
     return rollout(env, act, int(rng.integers(2**31)), options=options, max_steps=max_steps)
 
 
-class SmoothRandomActions:
-    """Temporally correlated random actions (so random episodes travel, not jitter)."""
-
-    def __init__(self, rng: np.random.Generator, keep: float = 0.8) -> None:
-        self.rng, self.keep = rng, keep
-        self.a = np.zeros(7, np.float32)
-
-    def reset(self, info: dict[str, Any]) -> None:
-        self.a = self.rng.uniform(-1, 1, 7).astype(np.float32)
-
-    def __call__(self, obs, info) -> np.ndarray:
-        noise = self.rng.uniform(-1, 1, 7).astype(np.float32)
-        self.a = np.clip(self.keep * self.a + (1 - self.keep) * noise * 2, -1, 1)
-        return self.a
-
-
 def collect(
     env, rng: np.random.Generator, num_random: int, random_len: int, num_scripted: int
 ) -> tuple[list[Episode], list[Episode]]:
-    """(scripted episodes, random episodes)."""
+    """(scripted episodes, random episodes with at least ``num_random`` transitions)."""
     scripted = [
         run_episode(env, make_policy(env, rng), rng, {}, env.max_steps) for _ in range(num_scripted)
     ]
-    rand = [
-        run_episode(env, SmoothRandomActions(rng), rng, random_reset_options(env, rng), random_len)
-        for _ in range(num_random)
-    ]
+    rand: list[Episode] = []
+    while sum(ep.length for ep in rand) < num_random:
+        opts = random_reset_options(env, rng)
+        rand.append(run_episode(env, RandomActions(rng), rng, opts, random_len))
     return scripted, rand
 
 
-def blank_second_camera(obs: np.ndarray) -> np.ndarray:
-    """Zero channels 3-5 (camera 1): a single top-down camera, as in the paper's figure."""
-    obs = obs.copy()
-    obs[..., 3:6, :, :] = 0
-    return obs
+def select_cameras(obs: np.ndarray, cameras: str) -> np.ndarray:
+    """Channels 0-2 (the top-down camera) of uint8 [..., 6, H, W] for ``cameras="top"``."""
+    return obs[..., :3, :, :].copy() if cameras == "top" else obs
 
 
 def fill_buffer(scripted: list[Episode], rand: list[Episode]) -> ReplayBuffer:
@@ -115,29 +168,65 @@ def fill_buffer(scripted: list[Episode], rand: list[Episode]) -> ReplayBuffer:
     return buf
 
 
+def pair_states(rng: np.random.Generator, num_pairs: int) -> np.ndarray:
+    """float64 [num_pairs, 2, 2]: random pairs of free world positions."""
+    return np.array([[random_free_xy(rng), random_free_xy(rng)] for _ in range(num_pairs)])
+
+
+def render_world(env, xy: np.ndarray) -> np.ndarray:
+    """uint8 [6, H, W] with the ball at rest at world ``xy``."""
+    from latentnn.envs.pointmaze import xy_to_d4rl
+
+    return env.place(xy_to_d4rl(xy)).copy()
+
+
 def table_data(
-    env, rng: np.random.Generator, num_random: int, random_len: int, num_scripted: int, cameras: str
-) -> tuple[ReplayBuffer, dict[str, torch.Tensor]]:
-    """(buffer of collected transitions, uint8 obs [1, 6, H, W] of states a, b, c); with
-    ``cameras == "top"`` camera 1 is blanked in both."""
+    env,
+    rng: np.random.Generator,
+    num_random: int,
+    random_len: int,
+    num_scripted: int,
+    cameras: str,
+    states: dict[str, tuple[float, float]] | None = None,
+    num_pairs: int = 0,
+) -> tuple[ReplayBuffer, dict[str, torch.Tensor], np.ndarray, torch.Tensor]:
+    """(buffer of collected transitions, uint8 obs [1, C, H, W] of states a, b, c,
+    world positions of the random pairs [P, 2, 2], their uint8 obs [P, 2, C, H, W])."""
     scripted, rand = collect(env, rng, num_random, random_len, num_scripted)
-    obs = {k: env.place(xy).copy() for k, xy in STATES.items()}
-    if cameras == "top":
-        for ep in scripted + rand:
-            ep.obs = blank_second_camera(ep.obs)
-        obs = {k: blank_second_camera(o) for k, o in obs.items()}
-    return fill_buffer(scripted, rand), {k: torch.from_numpy(o)[None] for k, o in obs.items()}
+    obs = {k: env.place(xy).copy() for k, xy in (states or STATES).items()}
+    pairs = pair_states(rng, num_pairs)
+    pair_obs = np.array([[render_world(env, xy) for xy in pair] for pair in pairs])
+    for ep in scripted + rand:
+        ep.obs = select_cameras(ep.obs, cameras)
+    obs = {k: torch.from_numpy(select_cameras(o, cameras))[None] for k, o in obs.items()}
+    pair_obs = torch.from_numpy(select_cameras(pair_obs, cameras).astype(np.uint8))
+    return fill_buffer(scripted, rand), obs, pairs, pair_obs
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman rank correlation of two 1-D samples (nan if either is constant)."""
+    from scipy.stats import spearmanr
+
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if np.ptp(x) == 0 or np.ptp(y) == 0:
+        return math.nan
+    return float(spearmanr(x, y).statistic)
 
 
 # ---- models ---------------------------------------------------------------------
 def train_model(
-    cfg: LatentConfig, buf: ReplayBuffer, image_size: int, seed: int, device: str
+    cfg: LatentConfig,
+    buf: ReplayBuffer,
+    image_size: int,
+    seed: int,
+    device: str,
+    progress: Callable[[int, dict[str, float]], None] | None = None,
 ) -> tuple[LatentModel, dict[str, float]]:
     torch.manual_seed(seed)
-    model = LatentModel(cfg, (6, image_size, image_size), crop_size=image_size)
+    model = LatentModel(cfg, (buf.obs_shape[0], image_size, image_size), crop_size=image_size)
     autocast = torch.bfloat16 if torch.device(device).type == "cpu" else None
     trainer = ModelTrainer(model, cfg, device, autocast_dtype=autocast, channels_last=True)
-    metrics = trainer.fit(buf, np.random.default_rng(seed))
+    metrics = trainer.fit(buf, np.random.default_rng(seed), progress=progress)
     return model.eval(), metrics
 
 
@@ -159,74 +248,136 @@ def pair_distances(points: dict[str, torch.Tensor]) -> tuple[float, float]:
     )
 
 
+def row_distances(x: torch.Tensor) -> np.ndarray:
+    """float64 [P]: L2 distance within each pair of x [P, 2, ...]."""
+    x = x.double().flatten(2)
+    return (x[:, 0] - x[:, 1]).norm(dim=-1).numpy()
+
+
+@torch.no_grad()
+def embed_pairs(model: LatentModel, pair_obs: torch.Tensor, device: str) -> torch.Tensor:
+    """Encoder means of uint8 [P, 2, C, H, W] -> float [P, 2, d]."""
+    p = pair_obs.shape[0]
+    if p == 0:
+        return torch.zeros(0, 2, model.latent_dim)
+    z = model.embed(pair_obs.flatten(0, 1).to(device)).cpu()
+    return z.view(p, 2, -1)
+
+
 # ---- the table --------------------------------------------------------------------
 def distance_table(
     seeds: int = 3,
-    image_size: int = 32,
+    image_size: int = 72,
     out_csv: Path | None = None,
     *,
     preset: str = "cpu",
-    max_updates: int = 1500,
-    num_random: int = 60,
-    random_len: int = 40,
+    recipe: str = "release",
+    max_updates: int = 5000,
+    num_random: int = 20_000,
+    random_len: int = 50,
     num_scripted: int = 10,
+    num_pairs: int = 300,
     device: str = "cpu",
     cameras: str = "top",
+    states: dict[str, tuple[float, float]] | None = None,
     overrides: dict[str, Any] | None = None,
     make_env_fn: Callable[[int, int], Any] = make_pointmaze,
+    geodesic_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     log: Callable[[str], None] | None = print,
+    progress: bool = False,
 ) -> list[dict[str, Any]]:
-    """Rows ``{metric, d_ab, d_ac, ratio, ratio_std, paper_ratio}`` (means over seeds),
-    one per metric in ``METRICS``; also written to ``out_csv`` if given.
+    """Rows (means over seeds), one per metric in ``METRICS``; also written to
+    ``out_csv`` if given. Columns: ``COLUMNS``.
 
-    ``overrides`` are ``latent.*`` config overrides for both models (e.g. widths).
-    ``cameras``: "top" blanks camera 1 (the ball-following view) in all data, so the
-    comparison is on one top-down image like the paper's figure; "both" keeps it.
+    ``overrides`` are ``latent.*`` config overrides for both models (e.g. widths),
+    applied over ``preset`` and ``recipe``. ``cameras``: "top" keeps camera 0 (the
+    whole maze, 3 channels, as in the paper's figure); "both" keeps the 6 channels
+    the agent sees. ``geodesic_fn(xy1 [N, 2], xy2 [N, 2]) -> [N]`` in world
+    coordinates (default: the U-maze's ``GeodesicMap``).
     """
     if cameras not in ("top", "both"):
-        raise ValueError(f"cameras must be 'top' or 'both', got {cameras!r}")
+        raise LatentnnError(f"cameras must be 'top' or 'both', got {cameras!r}")
+    if max_updates < 1:
+        raise LatentnnError(f"the update budget must be >= 1, got {max_updates}")
+    if min(seeds, num_scripted + num_random) < 1 or min(num_pairs, random_len) < 0:
+        raise LatentnnError("need seeds >= 1, some transitions, and num_pairs >= 0")
+    states = states or STATES
+    if geodesic_fn is None:
+        from gymnasium_robotics.envs.maze.maps import U_MAZE
+
+        from latentnn.envs.pointmaze import BALL_RADIUS
+        from latentnn.experiments.geodesic import GeodesicMap
+
+        geodesic_fn = GeodesicMap(U_MAZE, radius=BALL_RADIUS).distances
+    from latentnn.envs.pointmaze import d4rl_to_xy
+
+    world = {k: d4rl_to_xy(v) for k, v in states.items()}
     per_seed: dict[str, list[tuple[float, float]]] = {m: [] for m in METRICS}
     spread: dict[str, list[float]] = {m: [] for m in METRICS}
+    rho: dict[str, list[float]] = {m: [] for m in METRICS}
+    updates: dict[str, list[float]] = {m: [] for m in METRICS}
     for seed in range(seeds):
         t0 = time.perf_counter()
         cfg = make_config(
             preset,
             {
                 "env.task": "fake",  # only the latent section is used here
+                "latent.recipe": recipe,
                 "latent.max_updates": max_updates,
                 **(overrides or {}),
             },
         ).latent
         env = make_env_fn(image_size, seed)
         rng = np.random.default_rng(seed)
-        buf, obs = table_data(env, rng, num_random, random_len, num_scripted, cameras)
+        buf, obs, pairs, pair_obs = table_data(
+            env, rng, num_random, random_len, num_scripted, cameras, states, num_pairs
+        )
         if hasattr(env, "close"):
             env.close()
+        if log:
+            log(
+                f"seed {seed}: {len(buf)} transitions ({buf.num_demo_transitions} scripted), "
+                f"{num_pairs} pairs, collected in {time.perf_counter() - t0:.0f} s"
+            )
+        geo_pairs = geodesic_fn(pairs[:, 0], pairs[:, 1]) if num_pairs else np.zeros(0)
 
-        gt = {k: torch.tensor(xy, dtype=torch.float64) for k, xy in STATES.items()}
+        def spear(d: np.ndarray, geo: np.ndarray = geo_pairs) -> float:
+            return spearman(d, geo) if len(geo) >= 3 else math.nan
+
+        gt = {k: torch.tensor(xy, dtype=torch.float64) for k, xy in world.items()}
         per_seed["ground_truth"].append(pair_distances(gt))
+        rho["ground_truth"].append(spear(np.linalg.norm(pairs[:, 0] - pairs[:, 1], axis=-1)))
+        geo = geodesic_fn(np.stack([world["a"], world["a"]]), np.stack([world["b"], world["c"]]))
+        per_seed["geodesic"].append((float(geo[0]), float(geo[1])))
+        rho["geodesic"].append(1.0 if num_pairs >= 3 else math.nan)
         pix = {k: o.double().flatten() / 255.0 for k, o in obs.items()}
         per_seed["pixel"].append(pair_distances(pix))
+        rho["pixel"].append(spear(row_distances(pair_obs.double() / 255.0)))
 
         vae_cfg = LatentConfig(**{**vars(cfg), "dynamics_weight": 0.0, "next_recon_weight": 0.0})
         for name, mcfg in (("vae", vae_cfg), ("adm", cfg)):
-            model, metrics = train_model(mcfg, buf, image_size, seed, device)
+            bar = _progress_bar(f"seed {seed} {name}", mcfg.max_updates) if progress else None
+            model, metrics = train_model(
+                mcfg, buf, image_size, seed, device, bar.update if bar else None
+            )
+            if bar:
+                bar.close()
             z = {k: model.embed(o.to(device)).cpu()[0] for k, o in obs.items()}
             per_seed[name].append(pair_distances(z))
             spread[name].append(latent_spread(model, buf, device))
+            rho[name].append(spear(row_distances(embed_pairs(model, pair_obs, device))))
+            updates[name].append(metrics["model/updates"])
             if log:
                 log(
                     f"seed {seed} {name}: {int(metrics['model/updates'])} updates "
-                    f"({'plateau' if metrics['model/stop_reason'] else 'max_updates'}), "
-                    f"val loss {metrics['model/val_loss']:.1f}, "
+                    f"({STOP_REASONS[int(metrics['model/stop_reason'])]}, "
+                    f"{metrics['model/seconds']:.0f} s), val loss {metrics['model/val_loss']:.1f}, "
+                    f"mse {metrics.get('model/mse', math.nan):.2e}, "
                     f"d_ab {per_seed[name][-1][0]:.4g}, d_ac {per_seed[name][-1][1]:.4g}, "
-                    f"latent spread {spread[name][-1]:.3g}"
+                    f"latent spread {spread[name][-1]:.3g}, spearman {rho[name][-1]:.3f}"
                 )
         if log:
-            log(
-                f"seed {seed}: {len(buf)} transitions "
-                f"({buf.num_demo_transitions} scripted), {time.perf_counter() - t0:.0f} s"
-            )
+            log(f"seed {seed}: done in {time.perf_counter() - t0:.0f} s")
 
     rows = []
     for m in METRICS:
@@ -234,6 +385,7 @@ def distance_table(
         # a collapsed encoder (all latents equal) gives 0 / 0: reported as nan
         with np.errstate(divide="ignore", invalid="ignore"):
             ratios = d[:, 0] / d[:, 1]
+        r = np.asarray(rho[m], dtype=np.float64)
         rows.append(
             {
                 "metric": m,
@@ -244,6 +396,9 @@ def distance_table(
                 "paper_ratio": PAPER_RATIOS[m],
                 # smallest over seeds: one collapsed seed makes the mean ratio meaningless
                 "latent_spread": min(spread[m]) if spread[m] else math.nan,
+                "geodesic_spearman": float(r.mean()),
+                "geodesic_spearman_std": float(r.std()),
+                "updates": float(np.mean(updates[m])) if updates[m] else math.nan,
             }
         )
     if out_csv is not None:
@@ -256,18 +411,46 @@ def distance_table(
     return rows
 
 
+class _ProgressBar:
+    """tqdm bar driven by ``ModelTrainer.fit``'s progress callback."""
+
+    def __init__(self, desc: str, total: int) -> None:
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, desc=desc, unit="upd", leave=False, mininterval=1.0)
+
+    def update(self, updates: int, metrics: dict[str, float]) -> None:
+        if updates % 25 == 0:
+            self._bar.n = updates
+            self._bar.set_postfix(loss=f"{metrics['loss']:.1f}", mse=f"{metrics['mse']:.2e}")
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def _progress_bar(desc: str, total: int) -> _ProgressBar:
+    return _ProgressBar(desc, total)
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
     lines = [
-        "| metric | d(a,b) | d(a,c) | ratio (mean +/- std) | paper ratio | latent spread |",
-        "|---|---|---|---|---|---|",
+        "| metric | d(a,b) | d(a,c) | ratio (mean +/- std) | paper ratio | latent spread "
+        "| geodesic Spearman | updates |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     collapsed = []
     for r in rows:
         sp = r.get("latent_spread", math.nan)
+        rho, rho_sd = r.get("geodesic_spearman", math.nan), r.get("geodesic_spearman_std", 0.0)
+        upd = r.get("updates", math.nan)
+        paper = r["paper_ratio"]
         lines.append(
             f"| {r['metric']} | {r['d_ab']:.4g} | {r['d_ac']:.4g} | "
-            f"{r['ratio']:.3f} +/- {r['ratio_std']:.3f} | {r['paper_ratio']} | "
-            f"{'-' if math.isnan(sp) else f'{sp:.3g}'} |"
+            f"{r['ratio']:.3f} +/- {r['ratio_std']:.3f} | "
+            f"{'-' if math.isnan(paper) else paper} | "
+            f"{'-' if math.isnan(sp) else f'{sp:.3g}'} | "
+            f"{'-' if math.isnan(rho) else f'{rho:.3f} +/- {rho_sd:.3f}'} | "
+            f"{'-' if math.isnan(upd) else f'{upd:.0f}'} |"
         )
         if sp < COLLAPSED_SPREAD:
             collapsed.append(r["metric"])
@@ -281,14 +464,18 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=3)
-    # at 32 px the ball is under a pixel wide in the top-down view; 64 px shows it
-    p.add_argument("--image-size", type=int, default=64)
+    # 72 px: pixel L2 of the top view 3.86 / 4.08, closest to the paper's 4.10 / 4.18
+    # (64 px: 3.48 / 3.68; 80 px: 4.33 / 4.59)
+    p.add_argument("--image-size", type=int, default=72)
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/distance_table.csv"))
     p.add_argument("--preset", default="cpu")
-    p.add_argument("--max-updates", type=int, default=1500)
-    p.add_argument("--num-random", type=int, default=60)
-    p.add_argument("--random-len", type=int, default=40)
+    p.add_argument("--recipe", default="release", help="latent.recipe of both models")
+    p.add_argument("--max-updates", type=int, default=5000)
+    p.add_argument("--num-random", type=int, default=20_000, help="random-action transitions")
+    p.add_argument("--random-len", type=int, default=50, help="steps per random episode")
     p.add_argument("--num-scripted", type=int, default=10)
+    p.add_argument("--num-pairs", type=int, default=300, help="random pairs for the Spearman")
+    p.add_argument("--states", default=None, help="'x,y;x,y;x,y': D4RL positions of a, b, c")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--cameras", choices=("top", "both"), default="top")
     p.add_argument(
@@ -297,19 +484,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_from_args(args: argparse.Namespace) -> int:
+    if args.max_updates < 1:
+        raise LatentnnError(f"--max-updates must be >= 1, got {args.max_updates}")
+    states = parse_states(args.states) if args.states else None
     torch.set_num_threads(args.threads)
-    overrides = dict(kv.split("=", 1) for kv in args.set)
+    overrides = {}
+    for kv in args.set:
+        key, sep, value = kv.partition("=")
+        if not sep or not key.startswith("latent."):
+            raise LatentnnError(f"--set takes latent.KEY=VALUE, got {kv!r}")
+        overrides[key] = value
     rows = distance_table(
         args.seeds,
         args.image_size,
         args.out,
         preset=args.preset,
+        recipe=args.recipe,
         max_updates=args.max_updates,
         num_random=args.num_random,
         random_len=args.random_len,
         num_scripted=args.num_scripted,
+        num_pairs=args.num_pairs,
         cameras=args.cameras,
+        states=states,
         overrides=overrides,
+        progress=True,
     )
     print(format_table(rows))
     return 0

@@ -26,8 +26,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from latentnn.agent.augment import center_crop, random_crop
-from latentnn.config import LatentConfig
+from latentnn.augment import center_crop, random_crop
+from latentnn.config import LatentConfig, strides
 
 LOG_STD_MIN, LOG_STD_MAX = -8.0, 4.0
 # |det A| = |1 + v.u| is floored here so a (rare) near-singular A cannot make the
@@ -95,6 +95,23 @@ def kl_lowrank_diag(
     return 0.5 * (trace + maha - d + logdet2 - logdet1)
 
 
+def kl_lowrank_noise_diag(
+    mean1: torch.Tensor,
+    log_std1: torch.Tensor,
+    u: torch.Tensor,
+    v: torch.Tensor,
+    noise: float,
+    mu2: torch.Tensor,
+    log_std2: torch.Tensor,
+) -> torch.Tensor:
+    """KL(N(mean1, A Sigma A^T + noise I) || N(mu2, diag s2^2)), the release's predicted
+    covariance. [B, d] inputs -> [B]; forms the d x d covariance (d = 16: cheap) and
+    takes its log det by Cholesky, which the added ``noise I`` keeps well conditioned."""
+    cov = predicted_cov(u, v, log_std1)
+    cov = cov + noise * torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
+    return kl_full_diag(mean1, cov, mu2, log_std2)
+
+
 def transition_matrix(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """A = I + u v^T: u, v [B, d] -> [B, d, d] (for tests and analysis; the loss never
     materialises A)."""
@@ -132,8 +149,9 @@ class Encoder(nn.Module):
     def __init__(self, in_channels: int, crop_size: int, cfg: LatentConfig) -> None:
         super().__init__()
         ch = cfg.encoder_channels
+        s1, s2, s3 = strides(cfg.encoder_strides)
         self.convs = nn.Sequential(
-            *_conv_block(in_channels, ch, 2), *_conv_block(ch, ch, 1), *_conv_block(ch, ch, 1)
+            *_conv_block(in_channels, ch, s1), *_conv_block(ch, ch, s2), *_conv_block(ch, ch, s3)
         )
         with torch.no_grad():  # infer the flatten size instead of hard-coding it
             flat = self.convs(torch.zeros(1, in_channels, crop_size, crop_size)).numel()
@@ -282,14 +300,15 @@ class LatentModel(nn.Module):
         return torch.cat(out)
 
     # ---- training loss ----------------------------------------------------------
-    def _recon_nll(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """Gaussian NLL (0.5 log 2 pi dropped), summed per image -> [B]."""
+    def _recon_nll(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, float]:
+        """(Gaussian NLL (0.5 log 2 pi dropped) summed per image [B], mean squared error
+        per pixel over the batch)."""
         log_std = self.decoder_log_std
         sq = (pred.float() - target).pow(2).flatten(1).sum(-1)
         nll = 0.5 * torch.exp(-2 * log_std) * sq
         if self.learn_std:
             nll = nll + target[0].numel() * log_std
-        return nll
+        return nll, float(sq.detach().mean()) / target[0].numel()
 
     def loss(
         self,
@@ -314,10 +333,10 @@ class LatentModel(nn.Module):
         z = mu + torch.exp(log_std) * eps
 
         target = obs_u8.float().div_(255.0)
-        recon = self._recon_nll(self.decoder(z), target)
+        recon, recon_mse = self._recon_nll(self.decoder(z), target)
         kl = kl_std_normal(mu, log_std)
         total = recon + kl
-        metrics = {}
+        metrics = {"recon_mse": recon_mse}
         if use_dyn:
             x2 = random_crop(next_obs_u8, self.crop_size, generator).float().div_(255.0)
             mu2, log_std2 = self.encode(x2)
@@ -325,13 +344,24 @@ class LatentModel(nn.Module):
             action = action.float()
             z_next = apply_transition(z, u, v, b, c, action)  # z'_hat = A z + B a + c
             mean_next = apply_transition(mu, u, v, b, c, action)  # A mu + B a + c
-            next_recon = self._recon_nll(self.decoder(z_next), next_obs_u8.float().div_(255.0))
-            dyn_kl = kl_lowrank_diag(mean_next, log_std, u, v, mu2, log_std2)
+            next_recon, metrics["next_mse"] = self._recon_nll(
+                self.decoder(z_next), next_obs_u8.float().div_(255.0)
+            )
+            if cfg.cov_noise > 0:
+                dyn_kl = kl_lowrank_noise_diag(
+                    mean_next, log_std, u, v, cfg.cov_noise, mu2, log_std2
+                )
+            else:
+                dyn_kl = kl_lowrank_diag(mean_next, log_std, u, v, mu2, log_std2)
             total = total + cfg.next_recon_weight * next_recon + cfg.dynamics_weight * dyn_kl
             metrics["next_recon_loss"] = next_recon.mean().item()
             metrics["dynamics_kl"] = dyn_kl.mean().item()
         loss = total.mean()
         metrics.update(loss=loss.item(), recon_loss=recon.mean().item(), kl_loss=kl.mean().item())
+        # the release's stopping statistic 0.5 MSE(o) + 0.5 MSE(o') (per pixel, [0, 1]
+        # scale); a plain VAE has no o' term and counts MSE(o) twice
+        mse_next = metrics.get("next_mse", metrics["recon_mse"])
+        metrics["mse"] = 0.5 * metrics["recon_mse"] + 0.5 * mse_next
         if self.learn_std:
             metrics["decoder_std"] = float(self.decoder_log_std.detach().exp())
         return loss, metrics

@@ -3,6 +3,8 @@ exploration reward, retrained together on the loop's schedule."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from latentnn.config import Config
@@ -35,16 +37,36 @@ class LatentStage:
             autocast_dtype=runtime.autocast_dtype,
             channels_last=runtime.channels_last,
         )
-        self.index = DemoIndex(self.model, demos, crop, runtime.device, squared=cfg.explore.squared)
-        self.reward = ExplorationReward(self.model, self.index, cfg.explore, crop)
+        self.index = DemoIndex(
+            self.model,
+            demos,
+            crop,
+            runtime.device,
+            squared=cfg.explore.squared,
+            match=cfg.explore.match,
+        )
+        self.reward = ExplorationReward(
+            self.model, self.index, cfg.explore, crop, crop_seed=cfg.train.seed
+        )
 
-    def fit(self, buffer: ReplayBuffer, rng: np.random.Generator) -> dict[str, float]:
+    def fit(
+        self,
+        buffer: ReplayBuffer,
+        rng: np.random.Generator,
+        progress: Callable[[int, dict[str, float]], None] | None = None,
+    ) -> dict[str, float]:
         """Train the model until its stopping rule, then re-encode the demos so the
-        threshold and every later bonus use the new encoder."""
-        metrics = self.trainer.fit(buffer, rng)
-        self.reward.on_model_update()
+        threshold and every later bonus use the new encoder. ``progress(updates,
+        metrics)`` is called after every update (``ModelTrainer.fit``)."""
+        metrics = self.trainer.fit(buffer, rng, progress=progress)
+        self._model_changed()
         metrics["model/epsilon"] = float(self.index.epsilon)
         return metrics
+
+    def _model_changed(self) -> None:
+        # the model's update count names its version: it grows every phase and a
+        # checkpoint keeps it, so a resumed run draws the same release crops
+        self.reward.on_model_update(version=self.trainer.total_updates)
 
     def state_dict(self) -> dict:
         return {
@@ -57,4 +79,4 @@ class LatentStage:
         self.model.load_state_dict(state["model"])
         self.trainer.optimizer.load_state_dict(state["optimizer"])
         self.trainer.total_updates = int(state["total_updates"])
-        self.reward.on_model_update()
+        self._model_changed()

@@ -1,10 +1,18 @@
 """Train the latent model on replay transitions "until convergence" (DESIGN.md).
 
-Stopping rule (tested): every ``eval_every`` updates the loss on a held-out set
-of transitions is measured with fixed crops and fixed noise. An evaluation that
-does not beat the best so far by ``min_improvement`` (relative) is a miss; after
-``min_updates`` updates, ``patience`` consecutive misses stop the phase
-("plateau"). ``max_updates`` caps every phase ("max_updates").
+Two stopping rules (tested), chosen by ``cfg.stop_mse``:
+
+* ``stop_mse > 0`` (the authors' release): stop at the first update whose own
+  batch has ``0.5 MSE(o) + 0.5 MSE(o') < stop_mse`` ("mse"). After the first
+  phase a model that still fits the data stops within a few updates, so phases
+  every 300 env steps stay cheap.
+* ``stop_mse == 0`` (plateau): every ``eval_every`` updates the loss on a
+  held-out set of transitions is measured with fixed crops and fixed noise. An
+  evaluation that does not beat the best so far by ``min_improvement``
+  (relative) is a miss; after ``min_updates`` updates, ``patience`` consecutive
+  misses stop the phase ("plateau").
+
+``max_updates`` caps every phase ("max_updates").
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -22,7 +31,7 @@ from latentnn.latent.model import LatentModel
 from latentnn.replay import ReplayBuffer
 
 #: ``model/stop_reason`` is logged as the index into this tuple
-STOP_REASONS = ("max_updates", "plateau")
+STOP_REASONS = ("max_updates", "plateau", "mse")
 # Held-out noise/crops are drawn from this seed at every evaluation, so two
 # evaluations differ only by the model.
 VAL_SEED = 12345
@@ -125,10 +134,16 @@ class ModelTrainer:
         return perm[n_val:], np.sort(perm[:n_val])
 
     # ---- a training phase ---------------------------------------------------------
-    def fit(self, buffer: ReplayBuffer, rng: np.random.Generator) -> dict[str, float]:
-        """Train until the held-out loss plateaus or ``max_updates``; returns ``model/*``
-        metrics (``model/stop_reason`` = index into ``STOP_REASONS``; the name is in
-        ``self.last_stop_reason``)."""
+    def fit(
+        self,
+        buffer: ReplayBuffer,
+        rng: np.random.Generator,
+        progress: Callable[[int, dict[str, float]], None] | None = None,
+    ) -> dict[str, float]:
+        """Train until the stopping rule (module docstring) or ``max_updates``; returns
+        ``model/*`` metrics (``model/stop_reason`` = index into ``STOP_REASONS``; the name
+        is in ``self.last_stop_reason``). ``progress(updates, metrics)`` is called after
+        every update (e.g. a progress bar); it must not touch the model."""
         cfg = self.cfg
         start = time.perf_counter()
         train_slots, val_slots = self.split(buffer, rng)
@@ -137,9 +152,17 @@ class ModelTrainer:
         window: list[dict[str, float]] = []
         while updates < cfg.max_updates:
             slots = train_slots[rng.integers(0, len(train_slots), cfg.batch_size)]
-            window.append(self.update(buffer, slots))
+            metrics = self.update(buffer, slots)
+            window.append(metrics)
             window = window[-cfg.eval_every :]
             updates += 1
+            if progress is not None:
+                progress(updates, metrics)
+            if cfg.stop_mse > 0:
+                if metrics["mse"] < cfg.stop_mse:
+                    reason = "mse"
+                    break
+                continue
             if updates % cfg.eval_every == 0 or updates == cfg.max_updates:
                 val_loss = self.evaluate(buffer, val_slots)
                 if not math.isfinite(best) or val_loss < best - cfg.min_improvement * abs(best):
@@ -149,6 +172,8 @@ class ModelTrainer:
                 if updates >= cfg.min_updates and misses >= cfg.patience:
                     reason = "plateau"
                     break
+        if cfg.stop_mse > 0:  # the held-out loss once, for the log
+            val_loss = best = self.evaluate(buffer, val_slots)
         self.last_stop_reason = reason
         metrics = {
             "model/updates": float(updates),

@@ -1,4 +1,5 @@
-"""Image augmentation (RAD random crop) and the eval-time centre crop."""
+"""Image augmentation (RAD random crop), crops at given offsets and the eval-time
+centre crop. Shared by the agent and the latent model (neither imports the other)."""
 
 from __future__ import annotations
 
@@ -25,10 +26,30 @@ def random_crop(
         return obs.contiguous(memory_format=memory_format)
     top = torch.randint(0, h - size + 1, (b,), generator=generator).tolist()
     left = torch.randint(0, w - size + 1, (b,), generator=generator).tolist()
+    return crop_at(obs, size, top, left, memory_format)
+
+
+def crop_at(
+    obs: torch.Tensor,
+    size: int,
+    top: list[int],
+    left: list[int],
+    memory_format: torch.memory_format = torch.contiguous_format,
+) -> torch.Tensor:
+    """Crop image i at rows ``top[i]:top[i] + size`` and columns ``left[i]:left[i] + size``.
+
+    obs: [B, C, H, W] (any dtype), top/left: B ints each -> [B, C, size, size], same
+    dtype/device, laid out in ``memory_format``.
+    """
+    b, c, h, w = obs.shape
+    if len(top) != b or len(left) != b:
+        raise ValueError(f"need {b} crop offsets, got {len(top)} tops and {len(left)} lefts")
     out = torch.empty(
         (b, c, size, size), dtype=obs.dtype, device=obs.device, memory_format=memory_format
     )
     for i, (y, x) in enumerate(zip(top, left)):
+        if not (0 <= y <= h - size and 0 <= x <= w - size):
+            raise ValueError(f"crop offset ({y}, {x}) of size {size} leaves the {h}x{w} image")
         out[i] = obs[i, :, y : y + size, x : x + size]
     return out
 

@@ -1,0 +1,181 @@
+"""The authors' release recipe for the latent model: config, covariance noise, the MSE
+stopping rule, and the distance table's geodesic, --states and Spearman column."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from latentnn.config import RECIPES, make_config
+from latentnn.errors import LatentnnError
+from latentnn.latent.model import LatentModel, kl_full_diag, kl_lowrank_noise_diag, predicted_cov
+from latentnn.latent.trainer import STOP_REASONS, ModelTrainer
+from latentnn.replay import ReplayBuffer
+
+torch.set_num_threads(1)
+
+
+def test_release_recipe_sets_fields_and_flags_win():
+    cfg = make_config("cpu", {"latent.recipe": "release"})
+    lat = cfg.latent
+    assert (lat.lr, lat.encoder_strides, lat.encoder_layernorm) == (1e-4, "2,2,2", False)
+    assert (lat.cov_noise, lat.stop_mse, lat.max_updates, lat.model_every) == (
+        0.01,
+        0.01,
+        5000,
+        300,
+    )
+    assert cfg.explore.match == "release"
+    # the recipe beats the preset (cpu: model_every 5000) but an explicit flag beats both
+    cfg = make_config("cpu", {"latent.recipe": "release", "latent.model_every": 600})
+    assert cfg.latent.model_every == 600 and cfg.latent.lr == 1e-4
+    # the paper recipe is the field defaults
+    assert RECIPES["paper"] == {} and make_config("cpu").latent.lr == 4e-3
+    with pytest.raises(LatentnnError, match="unknown latent.recipe 'nope'"):
+        make_config("cpu", {"latent.recipe": "nope"})
+    with pytest.raises(LatentnnError, match="3 values"):
+        make_config("cpu", {"latent.encoder_strides": "2,2"})
+    with pytest.raises(LatentnnError, match="latent.max_updates must be >= 1"):
+        make_config("cpu", {"latent.max_updates": 0})
+
+
+def test_encoder_strides_shrink_the_feature_map():
+    ours = make_config("debug", {"env.task": "fake"}).latent
+    release = make_config("debug", {"env.task": "fake", "latent.recipe": "release"}).latent
+    sizes = []
+    for cfg in (ours, release):
+        model = LatentModel(cfg, (3, 32, 32), crop_size=32)
+        convs = [m for m in model.encoder.convs if isinstance(m, nn.Conv2d)]
+        sizes.append(model.encoder.convs(torch.zeros(1, 3, 32, 32)).shape[-1])
+        assert [c.stride[0] for c in convs] == [int(s) for s in cfg.encoder_strides.split(",")]
+    assert sizes == [11, 3]  # 32 -> 15 -> 13 -> 11 (2,1,1) and 32 -> 15 -> 7 -> 3 (2,2,2)
+    assert not any(isinstance(m, nn.LayerNorm) for m in LatentModel(release).encoder.mlp)
+
+
+def test_noise_kl_matches_full_covariance_reference():
+    g = torch.Generator().manual_seed(0)
+    b, d = 5, 4
+    mean1, mu2 = torch.randn(b, d, generator=g), torch.randn(b, d, generator=g)
+    ls1, ls2 = 0.3 * torch.randn(b, d, generator=g), 0.3 * torch.randn(b, d, generator=g)
+    u, v = torch.randn(b, d, generator=g), torch.randn(b, d, generator=g)
+    cov = predicted_cov(u, v, ls1) + 0.01 * torch.eye(d)
+    want = kl_full_diag(mean1, cov, mu2, ls2)
+    got = kl_lowrank_noise_diag(mean1, ls1, u, v, 0.01, mu2, ls2)
+    torch.testing.assert_close(got, want)
+    # a singular A (v.u = -1) has a finite KL only thanks to the noise
+    v_sing = -u / u.pow(2).sum(-1, keepdim=True)
+    assert torch.isfinite(kl_lowrank_noise_diag(mean1, ls1, u, v_sing, 0.01, mu2, ls2)).all()
+    mc = torch.distributions.MultivariateNormal(mean1[0], cov[0])
+    q = torch.distributions.Independent(torch.distributions.Normal(mu2[0], ls2[0].exp()), 1)
+    torch.manual_seed(0)
+    x = mc.sample((200_000,))
+    assert float((mc.log_prob(x) - q.log_prob(x)).mean()) == pytest.approx(float(got[0]), rel=0.02)
+
+
+def test_mse_metric_is_the_release_statistic():
+    cfg = make_config("debug", {"env.task": "fake", "latent.recipe": "release"}).latent
+    torch.manual_seed(0)
+    model = LatentModel(cfg, (3, 16, 16), crop_size=16, action_dim=7)
+    obs = torch.randint(0, 256, (4, 3, 16, 16), dtype=torch.uint8)
+    nxt = torch.randint(0, 256, (4, 3, 16, 16), dtype=torch.uint8)
+    act = torch.zeros(4, 7)
+    gen = torch.Generator().manual_seed(1)
+    _, m = model.loss(obs, act, nxt, gen)
+    assert m["mse"] == pytest.approx(0.5 * m["recon_mse"] + 0.5 * m["next_mse"])
+    # unit-variance decoder: recon NLL = 0.5 * sum of squares = 0.5 * MSE * pixels
+    assert m["recon_loss"] == pytest.approx(0.5 * m["recon_mse"] * 3 * 16 * 16, rel=1e-5)
+
+
+class MseScriptModel(nn.Module):
+    """Stands in for LatentModel: batch MSE ``value(n)`` after n training calls."""
+
+    def __init__(self, value) -> None:
+        super().__init__()
+        self.w = nn.Parameter(torch.zeros(1))
+        self.value, self.calls = value, 0
+
+    def loss(self, obs, action, next_obs, generator=None):
+        if self.training:
+            self.calls += 1
+        v = self.value(self.calls)
+        return self.w.sum() * 0 + v, {"loss": 100 * v, "recon_loss": v, "mse": v}
+
+
+def small_buffer():
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer((3, 8, 8), 7, 200)
+    buf.start_episode(rng.integers(0, 255, (3, 8, 8), dtype=np.uint8))
+    for _ in range(100):
+        buf.add(np.zeros(7, np.float32), -1.0, rng.integers(0, 255, (3, 8, 8), np.uint8), False)
+    return buf
+
+
+def test_mse_stop_rule_ends_a_phase_at_the_first_batch_below_tolerance():
+    cfg = make_config("debug", {"env.task": "fake", "latent.recipe": "release"}).latent
+    cfg.max_updates = 500
+    seen = []
+    trainer = ModelTrainer(MseScriptModel(lambda n: 0.5 / n), cfg, channels_last=False)
+    m = trainer.fit(small_buffer(), np.random.default_rng(0), progress=lambda u, mt: seen.append(u))
+    # 0.5 / n < 0.01 first at n = 51; no plateau rule, no min_updates
+    assert m["model/updates"] == 51 and trainer.last_stop_reason == "mse"
+    assert STOP_REASONS[int(m["model/stop_reason"])] == "mse"
+    assert seen == list(range(1, 52))
+    assert math.isfinite(m["model/val_loss"])
+    # a model that already fits stops after one update (later phases are cheap)
+    trainer = ModelTrainer(MseScriptModel(lambda n: 0.001), cfg, channels_last=False)
+    assert trainer.fit(small_buffer(), np.random.default_rng(0))["model/updates"] == 1
+    # never below: the cap ends it
+    cfg.max_updates = 30
+    trainer = ModelTrainer(MseScriptModel(lambda n: 1.0), cfg, channels_last=False)
+    m = trainer.fit(small_buffer(), np.random.default_rng(0))
+    assert m["model/updates"] == 30 and trainer.last_stop_reason == "max_updates"
+
+
+# ---- the distance table's new parts ----------------------------------------------------
+def test_geodesic_map_on_the_u_maze():
+    from gymnasium_robotics.envs.maze.maps import U_MAZE
+
+    from latentnn.envs.pointmaze import d4rl_to_xy
+    from latentnn.experiments.geodesic import GeodesicMap
+
+    geo = GeodesicMap(U_MAZE, radius=0.1)
+    a, b, c = d4rl_to_xy([(0.8, 0.8), (0.8, 1.3), (2.8, 0.8)])
+    d = geo.distances(np.stack([a, a, a]), np.stack([b, c, a]))
+    assert d[0] == pytest.approx(0.5, abs=1e-9)  # a straight free segment: exact
+    assert d[2] == 0.0
+    # round the central wall: longer than the 2-cell straight line, shorter than the
+    # 6 cell-centre hops, within the grid's 8% of the corner-hugging path (4.71)
+    assert 4.6 < d[1] < 5.0 and d[1] > 2 * np.linalg.norm(a - c)
+    assert d[0] / d[1] == pytest.approx(0.106, abs=0.005)
+    assert geo.free.sum() > 0 and not geo.free[len(geo.ys) // 2, len(geo.xs) // 2]  # centre wall
+
+
+def test_parse_states_refuses_walls_and_bad_text():
+    from latentnn.experiments.distance_table import parse_states
+
+    assert parse_states("0.8,0.8; 0.8,1.3; 2.8,0.8") == {
+        "a": (0.8, 0.8),
+        "b": (0.8, 1.3),
+        "c": (2.8, 0.8),
+    }
+    with pytest.raises(LatentnnError, match=r"state \(1.8, 1.8\) is inside a wall"):
+        parse_states("0.8,0.8;1.8,1.8;2.8,0.8")
+    with pytest.raises(LatentnnError, match="inside a wall or outside"):
+        parse_states("0.8,0.8;0.8,1.3;9,9")
+    with pytest.raises(LatentnnError, match="three 'x,y' positions"):
+        parse_states("0.8,0.8;0.8,1.3")
+    with pytest.raises(LatentnnError, match="three 'x,y' positions"):
+        parse_states("a,b;c,d;e,f")
+
+
+def test_spearman_known_answers():
+    from latentnn.experiments.distance_table import spearman
+
+    x = np.arange(10.0)
+    assert spearman(x, x**3) == pytest.approx(1.0)
+    assert spearman(x, -x) == pytest.approx(-1.0)
+    assert math.isnan(spearman(x, np.ones(10)))
