@@ -59,8 +59,12 @@ def ball_errors(model: LatentModel, images: torch.Tensor, median: torch.Tensor) 
     x = images.float() / 255
     mask = ((x - median).abs().sum(1, keepdim=True) > 0.1).expand_as(x)
     mu, _ = model.encode(x)
-    err = (model.decoder(mu).float() - x).pow(2)
+    err = (model.decode(mu).float() - x).pow(2)
     return float(err[mask].mean()), float(err[~mask].mean())
+
+
+def rng_pick(slots: np.ndarray, seed: int, n: int = 2048) -> np.ndarray:
+    return np.random.default_rng(seed + 1).permutation(slots)[:n]
 
 
 def main() -> None:
@@ -103,6 +107,8 @@ def main() -> None:
     size = args.image_size
     model = LatentModel(cfg, (3, size, size), crop_size=size)
     trainer = ModelTrainer(model, cfg, "cpu", autocast_dtype=torch.bfloat16)
+    if cfg.mean_image:  # as ModelTrainer.fit does before its first update
+        model.set_image_mean(buf.gather(np.sort(rng_pick(slots, args.seed))).obs)
     name = ("vae " if args.vae else "adm ") + " ".join(args.set)
     print(f"{name}: {len(slots)} transitions, data in {time.perf_counter() - t0:.0f} s", flush=True)
     rng = np.random.default_rng(args.seed)

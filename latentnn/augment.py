@@ -24,9 +24,25 @@ def random_crop(
         raise ValueError(f"crop size {size} exceeds image size {h}x{w}")
     if size == h and size == w:
         return obs.contiguous(memory_format=memory_format)
+    top, left = random_offsets(b, h, w, size, generator)
+    return crop_at(obs, size, top, left, memory_format)
+
+
+def random_offsets(
+    b: int, h: int, w: int, size: int, generator: torch.Generator | None = None
+) -> tuple[list[int], list[int]]:
+    """The (top, left) offsets ``random_crop`` draws for ``b`` images of ``h x w``: all
+    tops, then all lefts, from ``generator`` (nothing is drawn when size == h == w)."""
+    if size == h and size == w:
+        return [0] * b, [0] * b
     top = torch.randint(0, h - size + 1, (b,), generator=generator).tolist()
     left = torch.randint(0, w - size + 1, (b,), generator=generator).tolist()
-    return crop_at(obs, size, top, left, memory_format)
+    return top, left
+
+
+def center_offsets(b: int, h: int, w: int, size: int) -> tuple[list[int], list[int]]:
+    """The offsets of ``center_crop`` for ``b`` images."""
+    return [(h - size) // 2] * b, [(w - size) // 2] * b
 
 
 def crop_at(

@@ -30,7 +30,8 @@ DEMO_FRACTION = {
 @dataclass
 class EnvConfig:
     task: str = "lift"
-    """Task name: lift, door, stack, move_can, pointmaze or fake."""
+    """Task name: lift, door, stack, move_can, pointmaze (U-maze), pointmaze_medium,
+    pointmaze_large or fake."""
     image_size: int = 128
     """Rendered image side in pixels (observation is uint8 [6, S, S])."""
     crop_size: int = 112
@@ -143,6 +144,16 @@ class LatentConfig:
     decoder_std: float = 1.0
     """Std of the Gaussian decoder p(o|z) on pixels scaled to [0, 1] (1 = unit variance);
     the NLL is sum((x_hat - x)^2) / (2 std^2) per image. <= 0: one learned std."""
+    mean_image: bool = False
+    """The encoder sees, and the decoder predicts, the difference from the mean training
+    image (measured once, before the first update): a small moving object over a static
+    scene (the PointMaze ball) is then the whole signal."""
+    kl_free_nats: float = 0.0
+    """Free nats of the prior KL per image: KL(q(z|o) || N(0, I)) below this is not
+    penalised (0 = off)."""
+    kl_warmup: int = 0
+    """Ramp the prior KL's weight linearly from 0 to 1 over the model's first this many
+    updates (0 = off)."""
     cov_noise: float = 0.0
     """Added to the predicted covariance: Sigma' = A Sigma A^T + cov_noise * I (release:
     0.01); keeps the dynamics KL finite when Sigma shrinks."""

@@ -222,29 +222,33 @@ class ExplorationReward:
         self.use_cache = cfg.cache_latents if cache is None else bool(cache)
         self.cache = SlotCache(model.latent_dim, index.device)
 
-    def _encode(self, obs_u8: torch.Tensor) -> torch.Tensor:
+    def _encode(self, obs_u8: torch.Tensor, offsets=None) -> torch.Tensor:
         # float32 regardless of an enclosing autocast: the demo latents are float32
         with torch.autocast(obs_u8.device.type, enabled=False):
-            return self.model.embed(obs_u8.to(self.index.device))
+            obs_u8 = obs_u8.to(self.index.device)
+            if offsets is None:  # the centre crop
+                return self.model.embed(obs_u8)
+            return self.model.embed(obs_u8, offsets=offsets)
 
-    def crop(self, obs_u8: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
-        """The release's query crop: each row's fixed random crop for its slot under the
-        current model version (uint8 [B, 6, H, W] -> [B, 6, crop, crop])."""
+    def crop_offsets(self, obs_u8: torch.Tensor, slots: torch.Tensor) -> tuple[list, list]:
+        """The release's query crop: each row's fixed random crop offsets (tops, lefts)
+        for its slot under the current model version."""
         h, w = obs_u8.shape[-2:]
-        top, left = slot_crop_offsets(
+        return slot_crop_offsets(
             slots,
             self.model_version,
             self.crop_seed,
             h - self.crop_size + 1,
             w - self.crop_size + 1,
         )
-        return crop_at(obs_u8, self.crop_size, top, left)
+
+    def crop(self, obs_u8: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
+        """The release's query crops themselves (uint8 [B, 6, H, W] -> [B, 6, crop, crop])."""
+        return crop_at(obs_u8, self.crop_size, *self.crop_offsets(obs_u8, slots))
 
     def _match(self, obs_u8: torch.Tensor, slots: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        if self.release:
-            # already crop-sized: the model's centre crop in ``embed`` is then the identity
-            obs_u8 = self.crop(obs_u8, slots)
-        z = self._encode(obs_u8)
+        offsets = self.crop_offsets(obs_u8, slots) if self.release else None
+        z = self._encode(obs_u8, offsets)
         return (z, *self.index.nearest(z))
 
     @torch.no_grad()

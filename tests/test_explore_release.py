@@ -33,7 +33,7 @@ class PixelLatent(nn.Module):
     crop_size = 8
     latent_dim = 2
 
-    def embed(self, obs_u8):
+    def embed(self, obs_u8, offsets=None):  # 8 x 8 frames, crop 8: offsets are 0
         return (obs_u8[:, 0, 0, :2].float() - 100) / 10
 
 

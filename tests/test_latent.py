@@ -210,7 +210,7 @@ class ScriptedLossModel(nn.Module):
         self.value = value
         self.calls = 0
 
-    def loss(self, obs, action, next_obs, generator=None):
+    def loss(self, obs, action, next_obs, generator=None, kl_weight=1.0):
         if self.training:
             self.calls += 1
         v = self.value(self.calls)

@@ -98,19 +98,20 @@ class MseScriptModel(nn.Module):
         self.w = nn.Parameter(torch.zeros(1))
         self.value, self.calls = value, 0
 
-    def loss(self, obs, action, next_obs, generator=None):
+    def loss(self, obs, action, next_obs, generator=None, kl_weight=1.0):
         if self.training:
             self.calls += 1
         v = self.value(self.calls)
         return self.w.sum() * 0 + v, {"loss": 100 * v, "recon_loss": v, "mse": v}
 
 
-def small_buffer():
+def small_buffer(size: int = 8):
     rng = np.random.default_rng(0)
-    buf = ReplayBuffer((3, 8, 8), 7, 200)
-    buf.start_episode(rng.integers(0, 255, (3, 8, 8), dtype=np.uint8))
+    shape = (3, size, size)
+    buf = ReplayBuffer(shape, 7, 200)
+    buf.start_episode(rng.integers(0, 255, shape, dtype=np.uint8))
     for _ in range(100):
-        buf.add(np.zeros(7, np.float32), -1.0, rng.integers(0, 255, (3, 8, 8), np.uint8), False)
+        buf.add(np.zeros(7, np.float32), -1.0, rng.integers(0, 255, shape, np.uint8), False)
     return buf
 
 
@@ -179,3 +180,55 @@ def test_spearman_known_answers():
     assert spearman(x, x**3) == pytest.approx(1.0)
     assert spearman(x, -x) == pytest.approx(-1.0)
     assert math.isnan(spearman(x, np.ones(10)))
+
+
+def test_mean_image_is_set_once_and_offsets_the_output():
+    cfg = make_config(
+        "debug", {"env.task": "fake", "latent.mean_image": True, "latent.max_updates": 3}
+    ).latent
+    torch.manual_seed(0)
+    model = LatentModel(cfg, (3, 16, 16), crop_size=16, action_dim=7)
+    buf = small_buffer(16)
+    assert float(model.image_mean.abs().sum()) == 0.0
+    trainer = ModelTrainer(model, cfg, channels_last=False)
+    trainer.fit(buf, np.random.default_rng(0))
+    valid = np.flatnonzero(buf.valid)
+    # the mean over (at most 2048, here all) training frames: the held-out quarter is left out
+    train_slots, _ = trainer.split(buf, np.random.default_rng(0))
+    want = buf.gather(np.sort(train_slots)).obs.float().mean(0) / 255
+    torch.testing.assert_close(model.image_mean, want)
+    assert len(train_slots) < len(valid)
+    z = torch.zeros(2, cfg.latent_dim)
+    torch.testing.assert_close(model.decode(z), model.decoder(z) + want)
+    kept = model.image_mean.clone()
+    trainer.fit(buf, np.random.default_rng(1))  # a later phase keeps the offset
+    torch.testing.assert_close(model.image_mean, kept)
+    # saved with the model
+    assert "image_mean" in model.state_dict()
+
+
+def test_kl_free_nats_and_warmup_scale_the_prior_term():
+    base = make_config("debug", {"env.task": "fake"}).latent
+    torch.manual_seed(0)
+    obs = torch.randint(0, 256, (4, 3, 16, 16), dtype=torch.uint8)
+    act = torch.zeros(4, 7)
+
+    def loss(cfg, w=1.0):
+        torch.manual_seed(0)
+        model = LatentModel(cfg, (3, 16, 16), crop_size=16, action_dim=7)
+        value, m = model.loss(obs, act, obs, torch.Generator().manual_seed(0), kl_weight=w)
+        return float(value.detach()), m
+
+    full, m = loss(base)
+    none, _ = loss(base, 0.0)
+    assert full - none == pytest.approx(m["kl_loss"], rel=1e-4)
+    free = make_config("debug", {"env.task": "fake", "latent.kl_free_nats": 1e6}).latent
+    freed, _ = loss(free)
+    assert freed - none == pytest.approx(1e6, rel=1e-6)  # clamped: no gradient below it
+    cfg = make_config("debug", {"env.task": "fake", "latent.kl_warmup": 10}).latent
+    trainer = ModelTrainer(LatentModel(cfg, (3, 16, 16), 16, 7), cfg, channels_last=False)
+    weights = []
+    for n in (0, 5, 10, 20):
+        trainer.total_updates = n
+        weights.append(trainer.kl_weight())
+    assert weights == [0.0, 0.5, 1.0, 1.0]

@@ -135,11 +135,9 @@ def _task_class(task: str) -> type:
 
 def _pointmaze_top_camera(self) -> list[np.ndarray]:
     # PointMazeEnv._render_cameras with only its first (whole-maze) camera
-    from latentnn.envs.pointmaze import TOP_EXTENT
-
     cam = self._cameras[0]
     cam.lookat[:] = 0.0
-    self.model.vis.global_.fovy = TOP_EXTENT
+    self.model.vis.global_.fovy = self.top_extent
     self._renderer.update_scene(self.data, camera=cam)
     return [self._renderer.render()]
 
@@ -149,7 +147,7 @@ def one_camera_class(cls: type) -> type:
     attrs: dict = {"camera_names": cls.camera_names[:1]}
     if hasattr(cls, "robosuite_cls"):
         pass  # robosuite renders exactly the cameras it was built with
-    elif cls.task == "pointmaze":
+    elif cls.task.startswith("pointmaze"):
         attrs["_render_cameras"] = _pointmaze_top_camera
     elif cls.task == "fake":
         attrs["_render_cameras"] = lambda self: [self._draw(np.zeros(2), 1.1)]

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from latentnn.augment import center_crop, random_crop
+from latentnn.augment import center_offsets, crop_at, random_offsets
 from latentnn.config import LatentConfig, strides
 
 LOG_STD_MIN, LOG_STD_MAX = -8.0, 4.0
@@ -271,12 +271,38 @@ class LatentModel(nn.Module):
         self.learn_std = cfg.decoder_std <= 0
         init = 0.0 if self.learn_std else math.log(cfg.decoder_std)
         self.decoder_log_std = nn.Parameter(torch.tensor(init), requires_grad=self.learn_std)
+        # mean training image [C, H, W] in [0, 1] (``set_image_mean``; zeros until then):
+        # with cfg.mean_image the encoder sees, and the decoder predicts, differences from it
+        self.register_buffer("image_mean", torch.zeros(self.obs_shape))
 
     def set_channels_last(self, enabled: bool = True) -> LatentModel:
         """Use the channels_last memory format for the convs (faster with oneDNN on CPU)."""
         self.channels_last = self.decoder.channels_last = bool(enabled)
         fmt = torch.channels_last if enabled else torch.contiguous_format
         return self.to(memory_format=fmt)
+
+    @torch.no_grad()
+    def set_image_mean(self, obs_u8: torch.Tensor) -> None:
+        """Set the mean image to that of uint8 frames [N, C, H, W]. On PointMaze it is
+        the maze itself: with ``cfg.mean_image`` the encoder's input is then the ball
+        alone (a randomly initialised encoder's means already vary with it, instead of
+        by ~1e-3 around the static maze), and from the first update the reconstruction
+        error is about the ball instead of the background."""
+        self.image_mean.copy_(obs_u8.float().mean(0).div_(255.0).to(self.image_mean))
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """Decoder mean image float [B, C, H, W] ([0, 1] scale) of latents z [B, d]."""
+        out = self.decoder(z)
+        return out + self.image_mean if self.cfg.mean_image else out
+
+    def encoder_input(self, obs_u8: torch.Tensor, top: list[int], left: list[int]) -> torch.Tensor:
+        """The encoder's input: uint8 obs [B, C, H, W] cropped at the given offsets to
+        float [B, C, S, S] in [0, 1], less the mean image's same crop if ``mean_image``."""
+        x = crop_at(obs_u8, self.crop_size, top, left).float().div_(255.0)
+        if self.cfg.mean_image:
+            mean = self.image_mean.expand(x.shape[0], *self.image_mean.shape)
+            x = x - crop_at(mean, self.crop_size, top, left)
+        return x
 
     # ---- encoding -------------------------------------------------------------
     def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -288,13 +314,22 @@ class LatentModel(nn.Module):
         return mu.float(), log_std.float()
 
     @torch.no_grad()
-    def embed(self, obs_u8: torch.Tensor, batch_size: int = 512) -> torch.Tensor:
-        """ADM embedding: encoder means of centre-cropped uint8 obs [N, 6, H, W] -> float32
-        [N, latent_dim], in chunks of ``batch_size``, no grad (DESIGN.md "ADM distance")."""
+    def embed(
+        self,
+        obs_u8: torch.Tensor,
+        batch_size: int = 512,
+        offsets: tuple[list[int], list[int]] | None = None,
+    ) -> torch.Tensor:
+        """ADM embedding: encoder means of uint8 obs [N, 6, H, W], centre-cropped (or
+        cropped at ``offsets`` = (tops, lefts), one per image) -> float32 [N, latent_dim],
+        in chunks of ``batch_size``, no grad (DESIGN.md "ADM distance")."""
         out = []
-        for start in range(0, obs_u8.shape[0], batch_size):
-            chunk = center_crop(obs_u8[start : start + batch_size], self.crop_size)
-            out.append(self.encode(chunk.float().div_(255.0))[0])
+        n, _, h, w = obs_u8.shape
+        top, left = offsets or center_offsets(n, h, w, self.crop_size)
+        for start in range(0, n, batch_size):
+            stop = start + batch_size
+            x = self.encoder_input(obs_u8[start:stop], top[start:stop], left[start:stop])
+            out.append(self.encode(x)[0])
         if not out:
             return torch.zeros(0, self.latent_dim, device=obs_u8.device)
         return torch.cat(out)
@@ -316,36 +351,45 @@ class LatentModel(nn.Module):
         action: torch.Tensor,
         next_obs_u8: torch.Tensor,
         generator: torch.Generator | None = None,
+        kl_weight: float = 1.0,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """Negative ELBO + lambda * dynamics KL, averaged over the batch.
 
         obs_u8, next_obs_u8: uint8 [B, 6, H, W]; action: float32 [B, action_dim].
         ``generator`` (CPU) fixes the crops and the reparameterisation noise, so
-        held-out losses are comparable between evaluations.
+        held-out losses are comparable between evaluations. ``kl_weight`` scales the
+        prior KL term (a warm-up; the trainer sets it from ``cfg.kl_warmup``).
         Returns (scalar loss, metrics with float values).
         """
         cfg = self.cfg
         use_dyn = cfg.dynamics_weight > 0 or cfg.next_recon_weight > 0
         # random crop f(.) on the encoder inputs only; targets are the full images
-        x = random_crop(obs_u8, self.crop_size, generator).float().div_(255.0)
+        b, _, h, w = obs_u8.shape
+        x = self.encoder_input(obs_u8, *random_offsets(b, h, w, self.crop_size, generator))
         mu, log_std = self.encode(x)
         eps = torch.randn(mu.shape, generator=generator, device="cpu").to(mu.device)
         z = mu + torch.exp(log_std) * eps
 
         target = obs_u8.float().div_(255.0)
-        recon, recon_mse = self._recon_nll(self.decoder(z), target)
+        recon, recon_mse = self._recon_nll(self.decode(z), target)
         kl = kl_std_normal(mu, log_std)
-        total = recon + kl
+        # free nats: a prior KL below cfg.kl_free_nats per image costs nothing, so the
+        # encoder may spend that much information on small objects (the PointMaze ball)
+        # without the KL pulling it back to the prior (posterior collapse)
+        kl_term = kl.clamp_min(cfg.kl_free_nats) if cfg.kl_free_nats > 0 else kl
+        total = recon + kl_weight * kl_term
         metrics = {"recon_mse": recon_mse}
         if use_dyn:
-            x2 = random_crop(next_obs_u8, self.crop_size, generator).float().div_(255.0)
+            x2 = self.encoder_input(
+                next_obs_u8, *random_offsets(b, h, w, self.crop_size, generator)
+            )
             mu2, log_std2 = self.encode(x2)
             u, v, b, c = (t.float() for t in self.dynamics(z))
             action = action.float()
             z_next = apply_transition(z, u, v, b, c, action)  # z'_hat = A z + B a + c
             mean_next = apply_transition(mu, u, v, b, c, action)  # A mu + B a + c
             next_recon, metrics["next_mse"] = self._recon_nll(
-                self.decoder(z_next), next_obs_u8.float().div_(255.0)
+                self.decode(z_next), next_obs_u8.float().div_(255.0)
             )
             if cfg.cov_noise > 0:
                 dyn_kl = kl_lowrank_noise_diag(

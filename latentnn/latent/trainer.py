@@ -88,7 +88,9 @@ class ModelTrainer:
         self.model.train()
         obs, action, next_obs = self._tensors(buffer, slots)
         with self._autocast():
-            loss, metrics = self.model.loss(obs, action, next_obs, generator)
+            loss, metrics = self.model.loss(
+                obs, action, next_obs, generator, kl_weight=self.kl_weight()
+            )
         if not math.isfinite(metrics["loss"]):
             raise LatentnnError(
                 f"latent model loss became {metrics['loss']} after {self.total_updates} "
@@ -99,6 +101,12 @@ class ModelTrainer:
         self.optimizer.step()
         self.total_updates += 1
         return metrics
+
+    def kl_weight(self) -> float:
+        """Weight of the prior KL at the next update: linear from 0 to 1 over the
+        model's first ``cfg.kl_warmup`` updates (all phases together), then 1."""
+        warm = self.cfg.kl_warmup
+        return 1.0 if warm <= 0 else min(1.0, self.total_updates / warm)
 
     @torch.no_grad()
     def evaluate(self, buffer: ReplayBuffer, slots: np.ndarray) -> float:
@@ -147,6 +155,11 @@ class ModelTrainer:
         cfg = self.cfg
         start = time.perf_counter()
         train_slots, val_slots = self.split(buffer, rng)
+        if cfg.mean_image and self.total_updates == 0:
+            # once, before the first update (later phases keep it: the decoder has
+            # learned relative to it); from at most 2048 training frames
+            pick = train_slots[rng.permutation(len(train_slots))[:2048]]
+            self.model.set_image_mean(buffer.gather(np.sort(pick)).obs)
         best, misses, updates, reason = math.inf, 0, 0, "max_updates"
         val_loss = math.nan
         window: list[dict[str, float]] = []
