@@ -78,6 +78,7 @@ def main() -> None:
     p.add_argument("--num-pairs", type=int, default=300)
     p.add_argument("--recipe", default="release")
     p.add_argument("--vae", action="store_true", help="plain VAE (no dynamics terms)")
+    p.add_argument("--fp32", action="store_true", help="no bf16 autocast")
     p.add_argument("--data-dir", type=Path, default=Path("/tmp/latentnn_levers"))
     p.add_argument("--out", type=Path, default=None, help="CSV of the measurements")
     p.add_argument("--set", action="append", default=[], help="latent.KEY=VALUE (repeatable)")
@@ -106,10 +107,11 @@ def main() -> None:
     torch.manual_seed(args.seed)
     size = args.image_size
     model = LatentModel(cfg, (3, size, size), crop_size=size)
-    trainer = ModelTrainer(model, cfg, "cpu", autocast_dtype=torch.bfloat16)
+    autocast = None if args.fp32 else torch.bfloat16
+    trainer = ModelTrainer(model, cfg, "cpu", autocast_dtype=autocast)
     if cfg.mean_image:  # as ModelTrainer.fit does before its first update
         model.set_image_mean(buf.gather(np.sort(rng_pick(slots, args.seed))).obs)
-    name = ("vae " if args.vae else "adm ") + " ".join(args.set)
+    name = ("vae " if args.vae else "adm ") + ("fp32 " if args.fp32 else "") + " ".join(args.set)
     print(f"{name}: {len(slots)} transitions, data in {time.perf_counter() - t0:.0f} s", flush=True)
     rng = np.random.default_rng(args.seed)
     rows = []

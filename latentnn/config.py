@@ -127,6 +127,9 @@ class LatentConfig:
     not in the paper's appendix)."""
     encoder_hidden: int = 32
     """Width of the model encoder's MLP."""
+    decoder: str = "upsample"
+    """Decoder: ``upsample`` (the appendix's MLP + upsampling convs) or ``broadcast`` (a
+    spatial-broadcast decoder: z tiled over a grid with coordinate channels, then convs)."""
     decoder_hidden: int = 128
     """Width of the decoder's MLP."""
     decoder_channels: int = 128
@@ -152,8 +155,9 @@ class LatentConfig:
     """Free nats of the prior KL per image: KL(q(z|o) || N(0, I)) below this is not
     penalised (0 = off)."""
     kl_warmup: int = 0
-    """Ramp the prior KL's weight linearly from 0 to 1 over the model's first this many
-    updates (0 = off)."""
+    """Ramp the prior KL's weight and the posterior's sampling noise linearly from 0 to 1
+    over the model's first this many updates (0 = off): the model starts as a
+    deterministic autoencoder."""
     cov_noise: float = 0.0
     """Added to the predicted covariance: Sigma' = A Sigma A^T + cov_noise * I (release:
     0.01); keeps the dynamics KL finite when Sigma shrinks."""
@@ -422,6 +426,10 @@ def validate(cfg: Config) -> None:
         )
     if cfg.explore.match not in ("paper", "release"):
         raise LatentnnError(f"explore.match must be paper or release, got {cfg.explore.match!r}")
+    if cfg.latent.decoder not in ("upsample", "broadcast"):
+        raise LatentnnError(
+            f"latent.decoder must be upsample or broadcast, got {cfg.latent.decoder!r}"
+        )
     if cfg.latent.cov_noise < 0 or cfg.latent.stop_mse < 0:
         raise LatentnnError("latent.cov_noise and latent.stop_mse must be >= 0")
     if not 0.0 < cfg.agent.gamma < 1.0:

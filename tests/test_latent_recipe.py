@@ -232,3 +232,27 @@ def test_kl_free_nats_and_warmup_scale_the_prior_term():
         trainer.total_updates = n
         weights.append(trainer.kl_weight())
     assert weights == [0.0, 0.5, 1.0, 1.0]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--states", "0.8,0.8;1.8,1.8;2.8,0.8"], "is inside a wall or outside the U-maze"),
+        (["--states", "0.8,0.8"], "three 'x,y' positions"),
+        (["--max-updates", "0"], "--max-updates must be >= 1, got 0"),
+        (["--set", "lr=1e-3"], "--set takes latent.KEY=VALUE"),
+    ],
+)
+def test_distance_table_cli_refuses_bad_input_in_one_line(args, message, capsys, tmp_path):
+    from latentnn.cli import main
+
+    out = tmp_path / "t.csv"
+    assert main(["distance-table", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and err[0].startswith("latentnn: error:")
+    assert not out.exists()  # refused before any work
+
+
+def test_unknown_maze_task_is_one_clear_error():
+    with pytest.raises(LatentnnError, match="unknown task 'pointmaze_huge'.*pointmaze_medium"):
+        make_config("cpu", {"env.task": "pointmaze_huge"})

@@ -211,6 +211,45 @@ class Decoder(nn.Module):
         return self.conv3(F.interpolate(x, scale_factor=2, mode="nearest"))
 
 
+class BroadcastDecoder(nn.Module):
+    """Spatial-broadcast decoder (Watters et al. 2019, arXiv:1901.07017): float [B, d] ->
+    float [B, C, H, W].
+
+    z is tiled over an H/4 x W/4 grid with two coordinate channels (x, y in [-1, 1])
+    appended, then 2 x conv3x3 (stride 1), then 2 x (nearest upsample x2 + conv3x3), ReLU
+    between; the last conv outputs the image channels. Where an object is becomes a
+    function of z and the coordinates a conv can read off directly, instead of a pattern
+    an MLP must learn to lay out; this is the fix its authors give for VAEs that do not
+    encode the position of small objects.
+    """
+
+    def __init__(self, out_shape: tuple[int, int, int], cfg: LatentConfig) -> None:
+        super().__init__()
+        c_out, h, w = out_shape
+        if h % 8 or w % 8:
+            raise ValueError(f"decoder needs H and W divisible by 8, got {h}x{w}")
+        ch = cfg.decoder_channels
+        self.base_hw = (h // 4, w // 4)
+        ys = torch.linspace(-1, 1, h // 4).view(1, 1, -1, 1).expand(1, 1, h // 4, w // 4)
+        xs = torch.linspace(-1, 1, w // 4).view(1, 1, 1, -1).expand(1, 1, h // 4, w // 4)
+        self.register_buffer("coords", torch.cat([xs, ys], 1), persistent=False)
+        self.conv0 = nn.Conv2d(cfg.latent_dim + 2, ch, 3, padding=1)
+        self.conv1 = nn.Conv2d(ch, ch, 3, padding=1)
+        self.conv2 = nn.Conv2d(ch, ch, 3, padding=1)
+        self.conv3 = nn.Conv2d(ch, c_out, 3, padding=1)
+        self.channels_last = False
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        b = z.shape[0]
+        tiled = z.view(b, -1, 1, 1).expand(b, z.shape[1], *self.base_hw)
+        x = torch.cat([tiled, self.coords.to(z.dtype).expand(b, -1, -1, -1)], 1)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        x = F.relu(self.conv1(F.relu(self.conv0(x))))
+        x = F.relu(self.conv2(F.interpolate(x, scale_factor=2, mode="nearest")))
+        return self.conv3(F.interpolate(x, scale_factor=2, mode="nearest"))
+
+
 class Dynamics(nn.Module):
     """M_psi: z [B, d] -> (u [B, d], v [B, d], B [B, d, action_dim], c [B, d])."""
 
@@ -240,6 +279,9 @@ class Dynamics(nn.Module):
         return u, v, b, c
 
 
+DECODERS = {"upsample": Decoder, "broadcast": BroadcastDecoder}
+
+
 class LatentModel(nn.Module):
     """Encoder + decoder + locally-linear dynamics, trained on (o, a, o') transitions.
 
@@ -264,7 +306,11 @@ class LatentModel(nn.Module):
         self.action_dim = int(action_dim)
         self.latent_dim = cfg.latent_dim
         self.encoder = Encoder(c, crop_size, cfg)
-        self.decoder = Decoder(self.obs_shape, cfg)
+        if cfg.decoder not in DECODERS:
+            raise ValueError(
+                f"latent.decoder must be one of {sorted(DECODERS)}, got {cfg.decoder!r}"
+            )
+        self.decoder = DECODERS[cfg.decoder](self.obs_shape, cfg)
         self.dynamics = Dynamics(cfg.latent_dim, action_dim, cfg.dynamics_hidden)
         self.channels_last = False
         # learned decoder log-std (a scalar) when decoder_std <= 0, else fixed
@@ -358,7 +404,8 @@ class LatentModel(nn.Module):
         obs_u8, next_obs_u8: uint8 [B, 6, H, W]; action: float32 [B, action_dim].
         ``generator`` (CPU) fixes the crops and the reparameterisation noise, so
         held-out losses are comparable between evaluations. ``kl_weight`` scales the
-        prior KL term (a warm-up; the trainer sets it from ``cfg.kl_warmup``).
+        prior KL term and the sampling noise (a warm-up; the trainer sets it from
+        ``cfg.kl_warmup``).
         Returns (scalar loss, metrics with float values).
         """
         cfg = self.cfg
@@ -368,7 +415,10 @@ class LatentModel(nn.Module):
         x = self.encoder_input(obs_u8, *random_offsets(b, h, w, self.crop_size, generator))
         mu, log_std = self.encode(x)
         eps = torch.randn(mu.shape, generator=generator, device="cpu").to(mu.device)
-        z = mu + torch.exp(log_std) * eps
+        # during a KL warm-up the sampling noise is scaled like the KL: at weight 0 the
+        # model is a deterministic autoencoder, so the decoder cannot learn to ignore z as
+        # noise before the encoder has learned to put information into it
+        z = mu + kl_weight * torch.exp(log_std) * eps
 
         target = obs_u8.float().div_(255.0)
         recon, recon_mse = self._recon_nll(self.decode(z), target)
