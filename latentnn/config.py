@@ -151,6 +151,9 @@ class LatentConfig:
     """The encoder sees, and the decoder predicts, the difference from the mean training
     image (measured once, before the first update): a small moving object over a static
     scene (the PointMaze ball) is then the whole signal."""
+    mean_batchnorm: float = 0.0
+    """> 0: BN-VAE, the encoder means pass a BatchNorm (no affine) times this scale
+    gamma, which bounds the prior KL below by latent_dim * gamma^2 / 2 (0 = off)."""
     kl_free_nats: float = 0.0
     """Free nats of the prior KL per image: KL(q(z|o) || N(0, I)) below this is not
     penalised (0 = off)."""

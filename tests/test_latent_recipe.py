@@ -213,18 +213,22 @@ def test_kl_free_nats_and_warmup_scale_the_prior_term():
     obs = torch.randint(0, 256, (4, 3, 16, 16), dtype=torch.uint8)
     act = torch.zeros(4, 7)
 
-    def loss(cfg, w=1.0):
+    def loss(cfg, w=1.0, seed=0):
         torch.manual_seed(0)
         model = LatentModel(cfg, (3, 16, 16), crop_size=16, action_dim=7)
-        value, m = model.loss(obs, act, obs, torch.Generator().manual_seed(0), kl_weight=w)
+        gen = torch.Generator().manual_seed(seed)
+        value, m = model.loss(obs, act, obs, gen, kl_weight=w)
         return float(value.detach()), m
 
     full, m = loss(base)
-    none, _ = loss(base, 0.0)
-    assert full - none == pytest.approx(m["kl_loss"], rel=1e-4)
     free = make_config("debug", {"env.task": "fake", "latent.kl_free_nats": 1e6}).latent
     freed, _ = loss(free)
-    assert freed - none == pytest.approx(1e6, rel=1e-6)  # clamped: no gradient below it
+    # the same recon; the KL term clamped up to the free nats (no gradient below them)
+    assert freed - full == pytest.approx(1e6 - m["kl_loss"], rel=1e-6)
+    # weight 0: no KL term and no sampling noise (a deterministic autoencoder), so the
+    # noise seed no longer matters; weight 1 depends on it
+    assert loss(base, 0.0, seed=1)[0] == loss(base, 0.0, seed=2)[0]
+    assert loss(base, 1.0, seed=1)[0] != loss(base, 1.0, seed=2)[0]
     cfg = make_config("debug", {"env.task": "fake", "latent.kl_warmup": 10}).latent
     trainer = ModelTrainer(LatentModel(cfg, (3, 16, 16), 16, 7), cfg, channels_last=False)
     weights = []
@@ -256,3 +260,35 @@ def test_distance_table_cli_refuses_bad_input_in_one_line(args, message, capsys,
 def test_unknown_maze_task_is_one_clear_error():
     with pytest.raises(LatentnnError, match="unknown task 'pointmaze_huge'.*pointmaze_medium"):
         make_config("cpu", {"env.task": "pointmaze_huge"})
+
+
+def test_broadcast_decoder_shapes_and_coordinates():
+    cfg = make_config("debug", {"env.task": "fake", "latent.decoder": "broadcast"}).latent
+    model = LatentModel(cfg, (3, 32, 32), crop_size=32)
+    dec = model.decoder
+    assert type(dec).__name__ == "BroadcastDecoder"
+    assert dec(torch.zeros(5, cfg.latent_dim)).shape == (5, 3, 32, 32)
+    # the coordinate channels span [-1, 1] along x (columns) and y (rows)
+    assert dec.coords.shape == (1, 2, 8, 8)
+    assert float(dec.coords[0, 0, 0, 0]) == -1.0 and float(dec.coords[0, 0, 0, -1]) == 1.0
+    assert float(dec.coords[0, 1, -1, 0]) == 1.0
+    with pytest.raises(LatentnnError, match="latent.decoder must be upsample or broadcast"):
+        make_config("debug", {"env.task": "fake", "latent.decoder": "deconv"})
+
+
+def test_mean_batchnorm_normalises_means_and_embeds_per_image():
+    cfg = make_config("debug", {"env.task": "fake", "latent.mean_batchnorm": 0.5}).latent
+    torch.manual_seed(0)
+    model = LatentModel(cfg, (3, 16, 16), crop_size=16)
+    x = torch.rand(64, 3, 16, 16)
+    model.train()
+    mu, _ = model.encode(x)
+    # over the batch: mean 0, std gamma in every latent dimension
+    torch.testing.assert_close(mu.mean(0), torch.zeros(cfg.latent_dim), atol=1e-5, rtol=0)
+    torch.testing.assert_close(mu.std(0, unbiased=False), torch.full((4,), 0.5), atol=5e-3, rtol=0)
+    # embedding uses the running statistics: one image's latent ignores its batch mates
+    obs = torch.randint(0, 256, (6, 3, 16, 16), dtype=torch.uint8)
+    alone = model.embed(obs[:1])
+    together = model.embed(obs)[:1]
+    torch.testing.assert_close(alone, together)
+    assert model.training  # embed restores the mode it found

@@ -168,10 +168,21 @@ class Encoder(nn.Module):
             nn.ReLU(),
             nn.Linear(h, 2 * cfg.latent_dim),
         )
+        # BN-VAE (Zhu et al. 2020, arXiv:2004.12585): the posterior means pass a
+        # BatchNorm without affine terms, times a fixed scale gamma, so over a batch every
+        # latent dimension has mean 0 and std gamma: the prior KL is at least
+        # d gamma^2 / 2 and the means must vary from image to image (no collapse). At
+        # embedding time the running statistics are used (LatentModel.embed).
+        self.mean_scale = float(cfg.mean_batchnorm)
+        self.mean_bn = (
+            nn.BatchNorm1d(cfg.latent_dim, affine=False) if cfg.mean_batchnorm > 0 else None
+        )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.mlp(self.convs(x).flatten(1))
         mu, log_std = out.chunk(2, dim=-1)
+        if self.mean_bn is not None:
+            mu = self.mean_scale * self.mean_bn(mu.float())
         return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
 
@@ -372,10 +383,15 @@ class LatentModel(nn.Module):
         out = []
         n, _, h, w = obs_u8.shape
         top, left = offsets or center_offsets(n, h, w, self.crop_size)
+        # eval mode: a mean BatchNorm uses its running statistics, so an embedding
+        # depends on its image alone, never on the rest of the batch
+        was_training = self.training
+        self.eval()
         for start in range(0, n, batch_size):
             stop = start + batch_size
             x = self.encoder_input(obs_u8[start:stop], top[start:stop], left[start:stop])
             out.append(self.encode(x)[0])
+        self.train(was_training)
         if not out:
             return torch.zeros(0, self.latent_dim, device=obs_u8.device)
         return torch.cat(out)
