@@ -36,7 +36,7 @@ class ModelStage(Protocol):
     """Latent model + exploration reward: retrained on a schedule by the loop."""
 
     def fit(
-        self, buffer: ReplayBuffer, rng: np.random.Generator, progress=None
+        self, buffer: ReplayBuffer, rng: np.random.Generator, progress=None, should_stop=None
     ) -> dict[str, float]: ...
     def state_dict(self) -> dict: ...
     def load_state_dict(self, state: dict) -> None: ...
@@ -128,6 +128,7 @@ class Trainer:
         self._started = time.perf_counter()  # reset by run(), less the elapsed of a resume
         self.rng = np.random.default_rng(cfg.train.seed)
         self._acc: dict[str, list[float]] = defaultdict(list)
+        self._stop: _StopFlag | None = None  # set while run() is running
 
     # ---- checkpoint -------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -158,6 +159,7 @@ class Trainer:
         t_cfg = cfg.train
         self._started = time.perf_counter() - c.elapsed
         with _StopFlag() as stop:
+            self._stop = stop
             self._maybe_fit_model()
             obs = self._start_episode()
             ep_return, ep_len = 0.0, 0
@@ -225,6 +227,9 @@ class Trainer:
         self.buffer.start_episode(obs)
         return obs
 
+    def _stop_requested(self) -> bool:
+        return self._stop is not None and self._stop.signum is not None
+
     def _maybe_fit_model(self) -> None:
         c = self.counters
         if self.model_stage is None:
@@ -251,14 +256,17 @@ class Trainer:
                 bar.update(updates - bar.n)
 
             try:
-                metrics = self.model_stage.fit(self.buffer, self.rng, progress=progress)
+                metrics = self.model_stage.fit(
+                    self.buffer, self.rng, progress=progress, should_stop=self._stop_requested
+                )
                 code = metrics.get("model/stop_reason")
                 reason = STOP_REASONS[int(code)] if code is not None else "?"
                 if not bar.disable:
                     bar.set_postfix_str(", ".join(filter(None, (bar.postfix, f"stop={reason}"))))
             finally:
                 bar.close()
-            c.last_model_step = c.step
+            if reason != "interrupted":  # an interrupted phase is redone on --resume
+                c.last_model_step = c.step
             self.logger.log(metrics, c.step)
             self.logger.message(
                 f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "

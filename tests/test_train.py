@@ -207,3 +207,36 @@ def test_cli_bad_input_one_line(tmp_path):
         assert res.returncode == 2
         lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("latentnn: error:"), res.stderr
+
+
+def test_sigterm_during_a_model_phase_ends_it_and_the_phase_is_redone_on_resume(
+    tmp_path, fake_demos
+):
+    # a phase of up to 100k updates: SIGTERM after the 5th must end it within one update
+    cfg = debug_config(
+        **{"train.method": "full", "train.steps": 400, "latent.max_updates": 100_000}
+    )
+    cfg.latent.min_updates = 100_000  # no plateau stop either
+    run = tmp_path / "run"
+    trainer = build_trainer(cfg, fake_demos, run, progress=False)
+    fit = trainer.model_stage.trainer.fit
+
+    def fit_then_term(buffer, rng, progress=None, should_stop=None):
+        def progress_and_term(updates, m):
+            if updates == 5:
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        return fit(buffer, rng, progress=progress_and_term, should_stop=should_stop)
+
+    trainer.model_stage.trainer.fit = fit_then_term
+    start = time.perf_counter()
+    summary = trainer.run()
+    assert time.perf_counter() - start < 60
+    assert summary["interrupted"] and summary["step"] == 0
+    phases = read_csv(run / "model.csv")
+    assert [float(r["model/updates"]) for r in phases] == [5.0]
+    assert phases[0]["model/stop_reason"] == "3.0"  # STOP_REASONS.index("interrupted")
+    assert find_checkpoint(run) is not None
+    # the interrupted phase does not count: a resumed run trains the model again at step 0
+    resumed = build_trainer(copy.deepcopy(cfg), fake_demos, run, resume=True, progress=False)
+    assert resumed.counters.last_model_step < 0 and resumed.counters.step == 0

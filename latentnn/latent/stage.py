@@ -54,11 +54,12 @@ class LatentStage:
         buffer: ReplayBuffer,
         rng: np.random.Generator,
         progress: Callable[[int, dict[str, float]], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
     ) -> dict[str, float]:
         """Train the model until its stopping rule, then re-encode the demos so the
         threshold and every later bonus use the new encoder. ``progress(updates,
         metrics)`` is called after every update (``ModelTrainer.fit``)."""
-        metrics = self.trainer.fit(buffer, rng, progress=progress)
+        metrics = self.trainer.fit(buffer, rng, progress=progress, should_stop=should_stop)
         self._model_changed()
         metrics["model/epsilon"] = float(self.index.epsilon)
         return metrics

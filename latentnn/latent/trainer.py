@@ -31,7 +31,7 @@ from latentnn.latent.model import LatentModel
 from latentnn.replay import ReplayBuffer
 
 #: ``model/stop_reason`` is logged as the index into this tuple
-STOP_REASONS = ("max_updates", "plateau", "mse")
+STOP_REASONS = ("max_updates", "plateau", "mse", "interrupted")
 # Held-out noise/crops are drawn from this seed at every evaluation, so two
 # evaluations differ only by the model.
 VAL_SEED = 12345
@@ -147,11 +147,14 @@ class ModelTrainer:
         buffer: ReplayBuffer,
         rng: np.random.Generator,
         progress: Callable[[int, dict[str, float]], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
     ) -> dict[str, float]:
         """Train until the stopping rule (module docstring) or ``max_updates``; returns
         ``model/*`` metrics (``model/stop_reason`` = index into ``STOP_REASONS``; the name
         is in ``self.last_stop_reason``). ``progress(updates, metrics)`` is called after
-        every update (e.g. a progress bar); it must not touch the model."""
+        every update (e.g. a progress bar); it must not touch the model. ``should_stop()``
+        is asked after every update: True ends the phase at once ("interrupted"; Ctrl-C or
+        SIGTERM must not wait for a phase of thousands of updates)."""
         cfg = self.cfg
         start = time.perf_counter()
         train_slots, val_slots = self.split(buffer, rng)
@@ -171,6 +174,9 @@ class ModelTrainer:
             updates += 1
             if progress is not None:
                 progress(updates, metrics)
+            if should_stop is not None and should_stop():
+                reason = "interrupted"
+                break
             if cfg.stop_mse > 0:
                 if metrics["mse"] < cfg.stop_mse:
                     reason = "mse"
@@ -185,7 +191,7 @@ class ModelTrainer:
                 if updates >= cfg.min_updates and misses >= cfg.patience:
                     reason = "plateau"
                     break
-        if cfg.stop_mse > 0:  # the held-out loss once, for the log
+        if cfg.stop_mse > 0 or reason == "interrupted":  # the held-out loss once, for the log
             val_loss = best = self.evaluate(buffer, val_slots)
         self.last_stop_reason = reason
         metrics = {
