@@ -48,3 +48,13 @@ def fake_buffer(cfg, num_steps: int = 200, num_demos: int = 3, seed: int = 0) ->
             obs, _ = env.reset()
             buf.start_episode(obs)
     return buf
+
+
+def record_pid_and_sleep(path: str, seconds: float = 60.0) -> None:
+    """A stand-in sweep job: write this process's pid to ``path``, then sleep."""
+    import os
+    import time
+
+    with open(path, "w") as f:
+        f.write(str(os.getpid()))
+    time.sleep(seconds)

@@ -3,10 +3,12 @@ with known answers, plots and the report on synthetic run folders."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -478,3 +480,49 @@ def test_minutes_to_first_80_from_the_eval_clock(tmp_path):
     # cut at 200 steps, seed 1 never reached 0.8
     cut = {r["method"]: r for r in build_report(tmp_path, 50, max_step=200)["efficiency"]}
     assert cut["full"]["first_80_min"] == "5.0 ± 0.0 (1/2)"
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie waiting to be reaped counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return not any(line.startswith("State:") and "Z" in line for line in f)
+    except FileNotFoundError:
+        return False
+
+
+def test_sweep_worker_does_not_outlive_a_killed_sweep(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    pid_file = tmp_path / "worker.pid"
+    code = (
+        "import multiprocessing, os, time\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from latentnn.experiments.runner import init_worker\n"
+        "from tests.helpers import record_pid_and_sleep\n"
+        "pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context('spawn'),\n"
+        "    initializer=init_worker, initargs=(1, os.getpid(), 0.2))\n"
+        f"pool.submit(record_pid_and_sleep, {str(pid_file)!r}, 120.0)\n"
+        "time.sleep(120)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parent.parent)
+    try:
+        deadline = time.monotonic() + 60
+        while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        worker = int(pid_file.read_text())
+        assert _alive(worker)
+        parent.send_signal(signal.SIGKILL)  # the sweep dies without shutting its pool down
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 20
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _alive(worker)  # the watchdog's SIGTERM ended it
+    finally:
+        parent.kill()
+        if pid_file.exists() and pid_file.read_text():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(int(pid_file.read_text()), signal.SIGKILL)

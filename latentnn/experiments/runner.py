@@ -93,6 +93,31 @@ def set_thread_env(threads: int) -> None:
         os.environ[var] = str(threads)
 
 
+#: seconds a worker whose sweep process died gets to checkpoint (after SIGTERM) before it exits
+ORPHAN_GRACE_S = 120.0
+
+
+def init_worker(threads: int, parent_pid: int, poll_s: float = 1.0) -> None:
+    """Initializer of a sweep's worker processes: thread counts, and a watchdog so that a
+    worker never outlives its sweep. Without it, a worker whose sweep process is killed
+    goes on training, then blocks for ever on handing its result to the dead process. The
+    watchdog sends the worker SIGTERM when its parent is gone (a run then checkpoints and
+    stops, as on Ctrl-C) and ends the process ``ORPHAN_GRACE_S`` seconds later."""
+    import signal
+    import threading
+
+    set_thread_env(threads)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(ORPHAN_GRACE_S)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
 def execute_run(spec: RunSpec) -> dict[str, Any]:
     """Train (or resume) one run; never raises for a failed run.
 

@@ -39,9 +39,9 @@ from latentnn.experiments.runner import (
     ERROR_FILE,
     RunSpec,
     execute_run,
+    init_worker,
     is_finished,
     read_json,
-    set_thread_env,
 )
 
 #: keys the grid sets itself; passing them as overrides is a mistake
@@ -181,8 +181,8 @@ def run_local(
         pool = ProcessPoolExecutor(
             max_workers=workers,
             mp_context=ctx,
-            initializer=set_thread_env,
-            initargs=(specs[0].threads,),
+            initializer=init_worker,
+            initargs=(specs[0].threads, os.getpid()),
         )
         inflight: dict[Future, RunSpec] = {}
         broken = False
