@@ -240,3 +240,30 @@ def test_sigterm_during_a_model_phase_ends_it_and_the_phase_is_redone_on_resume(
     # the interrupted phase does not count: a resumed run trains the model again at step 0
     resumed = build_trainer(copy.deepcopy(cfg), fake_demos, run, resume=True, progress=False)
     assert resumed.counters.last_model_step < 0 and resumed.counters.step == 0
+
+
+def test_full_with_the_release_recipe_end_to_end(tmp_path, fake_demos):
+    cfg = debug_config(
+        **{
+            "train.method": "full",
+            "train.steps": 300,
+            "latent.recipe": "release",
+            # the recipe's 300 / 5000 are for real runs; keep the test short
+            "latent.model_every": 150,
+            "latent.max_updates": 40,
+        }
+    )
+    assert cfg.explore.match == "release" and cfg.latent.stop_mse == 0.01
+    summary = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False).run()
+    assert summary["step"] == 300
+    phases = read_csv(tmp_path / "run" / "model.csv")
+    assert [int(r["step"]) for r in phases] == [0, 150]
+    # each phase ended by the MSE rule (index 2) or the cap (index 0), never by a plateau
+    assert {r["model/stop_reason"] for r in phases} <= {"0.0", "2.0"}
+    assert all(1 <= float(r["model/updates"]) <= 40 for r in phases)
+    rows = read_csv(tmp_path / "run" / "train.csv")
+    online = [
+        float(r["explore/online_bonus_rate"]) for r in rows if r.get("explore/online_bonus_rate")
+    ]
+    demo = [float(r["explore/demo_bonus_rate"]) for r in rows if r.get("explore/demo_bonus_rate")]
+    assert online and demo and all(0.0 <= x <= 1.0 for x in online + demo)
