@@ -356,7 +356,7 @@ def distance_table(
 
         vae_cfg = LatentConfig(**{**vars(cfg), "dynamics_weight": 0.0, "next_recon_weight": 0.0})
         for name, mcfg in (("vae", vae_cfg), ("adm", cfg)):
-            bar = _progress_bar(f"seed {seed} {name}", mcfg.max_updates) if progress else None
+            bar = _ProgressBar(f"seed {seed} {name}", mcfg.max_updates) if progress else None
             model, metrics = train_model(
                 mcfg, buf, image_size, seed, device, bar.update if bar else None
             )
@@ -426,10 +426,6 @@ class _ProgressBar:
 
     def close(self) -> None:
         self._bar.close()
-
-
-def _progress_bar(desc: str, total: int) -> _ProgressBar:
-    return _ProgressBar(desc, total)
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
