@@ -214,8 +214,9 @@ class TrainConfig:
     """Seed of torch, numpy and the env."""
     num_seed_steps: int = 0
     """Initial env steps with uniform random actions (demos already fill the buffer)."""
-    updates_per_step: int = 1
-    """SAC updates per env step."""
+    updates_per_step: float = 1.0
+    """SAC updates per env step: a target ratio (1 = the paper's simulation, ~10 its
+    robot). Fractions accumulate (0.5 = one update every 2nd step)."""
     update_after: int = 0
     """Env steps before the first SAC update."""
     eval_every: int = 10
@@ -234,6 +235,15 @@ class TrainConfig:
     """torch threads; 0 = number of cores."""
     video_every_evals: int = 0
     """Save an eval video every this many evaluations (0 = never)."""
+    mode: str = "sync"
+    """sync (act, then update; bit-reproducible) or async (an actor process steps the
+    env while the learner updates; latentnn/parallel)."""
+    max_lag: int = 100
+    """async: the actor waits while the learner is more than this many updates behind
+    updates_per_step x env steps (0 = never wait). Steps acted during a latent-model
+    phase are not owed updates (the actor keeps acting; the paper's robot stopped)."""
+    pause_for_model: bool = False
+    """async: stop acting during a latent-model phase (the paper's protocol)."""
 
 
 @dataclass
@@ -450,6 +460,13 @@ def validate(cfg: Config) -> None:
             raise LatentnnError(f"{name} must be >= 1, got {value}")
     if cfg.agent.encoder_chunk < 0:
         raise LatentnnError(f"agent.encoder_chunk must be >= 0, got {cfg.agent.encoder_chunk}")
+    if cfg.train.mode not in ("sync", "async"):
+        raise LatentnnError(f"train.mode must be sync or async, got {cfg.train.mode!r}")
+    if not cfg.train.updates_per_step > 0 or cfg.train.max_lag < 0:
+        raise LatentnnError(
+            f"need train.updates_per_step > 0 and train.max_lag >= 0, got "
+            f"{cfg.train.updates_per_step} and {cfg.train.max_lag}"
+        )
     if cfg.train.device not in ("auto", "cpu", "cuda"):
         raise LatentnnError(f"train.device must be auto, cpu or cuda, got {cfg.train.device!r}")
 

@@ -22,6 +22,9 @@ import torch
 
 from latentnn.demos.episode import Episode
 
+ARRAYS = ("frames", "actions", "rewards", "terminated", "valid", "policy_version")
+OPTIONAL_ARRAYS = ("policy_version",)
+
 
 @dataclass
 class Batch:
@@ -64,6 +67,9 @@ class ReplayBuffer:
         self.rewards = np.zeros(n, dtype=np.float32)
         self.terminated = np.zeros(n, dtype=np.float32)
         self.valid = np.zeros(n, dtype=bool)
+        # the policy version (learner updates) that chose each action; -1 = demo or
+        # a uniform random seed action
+        self.policy_version = np.full(n, -1, dtype=np.int64)
         self.device = torch.device(device)
         self._ptr = 0  # next ring position, in [0, capacity)
         self._filled = 0  # ring slots ever written, capped at capacity
@@ -93,11 +99,17 @@ class ReplayBuffer:
         self._open = True
 
     def add(
-        self, action: np.ndarray, reward: float, next_obs: np.ndarray, terminated: bool
+        self,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        policy_version: int = -1,
     ) -> None:
         """Store one step: the transition from the last stored frame to ``next_obs``.
 
         A truncated step is stored with ``terminated=False`` so it bootstraps.
+        ``policy_version``: the learner's update count of the weights that acted.
         """
         if not self._open:
             raise RuntimeError("call start_episode(obs) before add()")
@@ -106,6 +118,7 @@ class ReplayBuffer:
         self.actions[prev] = action
         self.rewards[prev] = reward
         self.terminated[prev] = float(terminated)
+        self.policy_version[prev] = policy_version
         self.valid[prev] = True
 
     def _write_frame(self, obs: np.ndarray) -> None:
@@ -187,13 +200,16 @@ class ReplayBuffer:
     def save(self, folder: Path) -> None:
         """Write the used part of the arrays (np.save, no compression: fast)."""
         hi = self.num_demo_slots + self._filled
-        for name in ("frames", "actions", "rewards", "terminated", "valid"):
+        for name in ARRAYS:
             np.save(folder / f"replay_{name}.npy", getattr(self, name)[:hi])
 
     def load(self, folder: Path, state: dict) -> None:
         if state["num_demo_slots"] != self.num_demo_slots or state["capacity"] != self.capacity:
             raise ValueError("replay layout differs (demo set or capacity changed)")
-        for name in ("frames", "actions", "rewards", "terminated", "valid"):
-            arr = np.load(folder / f"replay_{name}.npy", mmap_mode="r")
+        for name in ARRAYS:
+            path = folder / f"replay_{name}.npy"
+            if name in OPTIONAL_ARRAYS and not path.exists():
+                continue  # a checkpoint from before the array existed: keep the default
+            arr = np.load(path, mmap_mode="r")
             getattr(self, name)[: len(arr)] = arr
         self._ptr, self._filled, self._open = state["ptr"], state["filled"], state["open"]

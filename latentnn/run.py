@@ -33,6 +33,10 @@ RESUMABLE_KEYS = {
     "train.video_every_evals",
     "train.fast_cpu",
     "agent.encoder_chunk",  # how the encoder splits a batch: the same update
+    # how acting and learning are scheduled; the state they save is the same
+    "train.mode",
+    "train.max_lag",
+    "train.pause_for_model",
     "preset",
 }
 
@@ -160,7 +164,13 @@ def build_trainer(
         cfg, obs_shape, action_dim, runtime, model_stage.reward if model_stage else None
     )
     logger = Logger(run_dir, cfg.train.steps, progress=progress)
-    trainer = Trainer(cfg, env, agent, buffer, logger, run_dir, model_stage)
+    if cfg.train.mode == "async":
+        from latentnn.parallel.learner import AsyncTrainer
+
+        env.close()  # the actor process builds its own
+        trainer = AsyncTrainer(cfg, None, agent, buffer, logger, run_dir, model_stage)
+    else:
+        trainer = Trainer(cfg, env, agent, buffer, logger, run_dir, model_stage)
     if state is not None:
         try:
             buffer.load(ckpt, state["replay"])

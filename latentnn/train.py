@@ -7,6 +7,7 @@ The loop only talks to the agent through ``act`` and ``update``.
 
 from __future__ import annotations
 
+import math
 import signal
 import time
 from collections import defaultdict
@@ -26,6 +27,8 @@ EVAL_SEED_BASE = 1_000_000
 
 
 class Agent(Protocol):
+    num_updates: int  # the policy version: SAC updates so far
+
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
     def update(self, batch: Any, step: int) -> dict[str, float]: ...
     def state_dict(self) -> dict: ...
@@ -50,6 +53,7 @@ class Counters:
     last_model_step: int = -1
     elapsed: float = 0.0  # wall seconds over all sessions of the run
     last_success_rate: float = float("nan")
+    unowed_steps: int = 0  # async: env steps acted during model phases (owed no updates)
     history: dict[str, list] = field(default_factory=lambda: {"eval_step": [], "eval_success": []})
 
 
@@ -129,6 +133,7 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.train.seed)
         self._acc: dict[str, list[float]] = defaultdict(list)
         self._stop: _StopFlag | None = None  # set while run() is running
+        self._tick = (time.perf_counter(), 0, 0)  # (time, step, updates) of the last flush
 
     # ---- checkpoint -------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -150,6 +155,7 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
 
     def checkpoint(self) -> None:
+        self.counters.elapsed = time.perf_counter() - self._started
         save_checkpoint(self.run_dir, self.state_dict(), self.buffer)
 
     # ---- loop ---------------------------------------------------------------------
@@ -158,59 +164,53 @@ class Trainer:
         cfg, c = self.cfg, self.counters
         t_cfg = cfg.train
         self._started = time.perf_counter() - c.elapsed
+        self._tick = (time.perf_counter(), c.step, self.agent.num_updates)
         with _StopFlag() as stop:
             self._stop = stop
             self._maybe_fit_model()
             obs = self._start_episode()
             ep_return, ep_len = 0.0, 0
             last_ckpt = c.step
-            tick_time, tick_step = time.perf_counter(), c.step
             while c.step < t_cfg.steps and stop.signum is None:
                 t0 = time.perf_counter()
                 if c.step < t_cfg.num_seed_steps:
                     action = self.rng.uniform(-1, 1, self.env.action_space.shape).astype(np.float32)
+                    version = -1
                 else:
-                    action = self.agent.act(obs)
+                    action, version = self.agent.act(obs), self.agent.num_updates
                 next_obs, reward, term, trunc, info = self.env.step(action)
-                self.buffer.add(action, reward, next_obs, term)
+                self.buffer.add(action, reward, next_obs, term, version)
                 c.step += 1
                 ep_return, ep_len, obs = ep_return + reward, ep_len + 1, next_obs
                 t1 = time.perf_counter()
                 self._acc["time/env_ms"].append(1000 * (t1 - t0))
-                if c.step > t_cfg.update_after:
-                    for _ in range(t_cfg.updates_per_step):
-                        batch = self.buffer.sample(
-                            cfg.replay.batch_size, cfg.replay.demo_fraction, self.rng
-                        )
-                        for k, v in self.agent.update(batch, c.step).items():
-                            self._acc[k if "/" in k else f"train/{k}"].append(v)
+                if self.updates_owed():
+                    self._acc["time/policy_lag"].append(0.0)
+                    while self.updates_owed():
+                        self._update()
                     self._acc["time/update_ms"].append(1000 * (time.perf_counter() - t1))
                 self._maybe_fit_model()
                 if term or trunc:
-                    c.episode += 1
-                    self._acc["train/episode_return"].append(ep_return)
-                    self._acc["train/episode_length"].append(ep_len)
-                    self._acc["train/success"].append(float(info["success"]))
+                    self._end_episode(ep_return, ep_len, info)
                     if c.episode % t_cfg.eval_every == 0:
                         self._evaluate()
                     if c.step - last_ckpt >= t_cfg.checkpoint_every:
-                        c.elapsed = time.perf_counter() - self._started
                         self.checkpoint()
                         last_ckpt = c.step
                     obs, ep_return, ep_len = self._start_episode(), 0.0, 0
                 if c.step % t_cfg.log_every == 0:
-                    now = time.perf_counter()
-                    self._acc["time/steps_per_sec"].append((c.step - tick_step) / (now - tick_time))
-                    tick_time, tick_step = now, c.step
                     self._flush()
                 self.logger.progress(
                     c.step, ep=str(c.episode), success=f"{c.last_success_rate:.2f}"
                 )
-            c.elapsed = time.perf_counter() - self._started
             self._flush()
             self.checkpoint()
             interrupted = stop.signum is not None
         self.logger.close()
+        return self.summary(interrupted)
+
+    def summary(self, interrupted: bool) -> dict[str, Any]:
+        c = self.counters
         return {
             "step": c.step,
             "episode": c.episode,
@@ -220,6 +220,30 @@ class Trainer:
             "eval_step": list(c.history["eval_step"]),
             "eval_success": list(c.history["eval_success"]),
         }
+
+    # ---- pieces shared with the asynchronous learner (latentnn/parallel) -----------
+    def update_target(self) -> int:
+        """SAC updates the run should have done by now: updates_per_step x the env steps
+        after ``update_after`` (less the steps acted during async model phases)."""
+        t_cfg = self.cfg.train
+        steps = max(0, self.counters.step - t_cfg.update_after - self.counters.unowed_steps)
+        return math.floor(steps * t_cfg.updates_per_step + 1e-9)
+
+    def updates_owed(self) -> int:
+        return max(0, self.update_target() - self.agent.num_updates)
+
+    def _update(self) -> None:
+        batch = self.buffer.sample(
+            self.cfg.replay.batch_size, self.cfg.replay.demo_fraction, self.rng
+        )
+        for k, v in self.agent.update(batch, self.counters.step).items():
+            self._acc[k if "/" in k else f"train/{k}"].append(v)
+
+    def _end_episode(self, ep_return: float, ep_len: int, info: dict) -> None:
+        self.counters.episode += 1
+        self._acc["train/episode_return"].append(ep_return)
+        self._acc["train/episode_length"].append(ep_len)
+        self._acc["train/success"].append(float(info["success"]))
 
     def _start_episode(self) -> np.ndarray:
         seed = self.cfg.train.seed * 100_003 + self.counters.episode
@@ -238,42 +262,52 @@ class Trainer:
         # a phase at the end of the budget would train a model nothing uses (a resumed run
         # with a larger budget still gets it: last_model_step is unchanged)
         if due and c.step < self.cfg.train.steps:
-            self.logger.message(
-                f"step {c.step}: training the latent model on {len(self.buffer)} transitions"
+            self._fit_model()
+
+    def _fit_model(self) -> None:
+        c = self.counters
+        start_step = c.step
+        self.logger.message(
+            f"step {c.step}: training the latent model on {len(self.buffer)} transitions"
+        )
+        from latentnn.latent.trainer import STOP_REASONS
+
+        bar = self.logger.sub_bar(self.cfg.latent.max_updates, "latent model", "upd")
+
+        def progress(updates: int, m: dict[str, float]) -> None:
+            self._during_model_phase()
+            if bar.disable:
+                return
+            bar.set_postfix(
+                loss=f"{m.get('loss', float('nan')):.4g}",
+                mse=f"{m.get('mse', float('nan')):.4f}",
+                refresh=False,
             )
-            from latentnn.latent.trainer import STOP_REASONS
+            bar.update(updates - bar.n)
 
-            bar = self.logger.sub_bar(self.cfg.latent.max_updates, "latent model", "upd")
-
-            def progress(updates: int, m: dict[str, float]) -> None:
-                if bar.disable:
-                    return
-                bar.set_postfix(
-                    loss=f"{m.get('loss', float('nan')):.4g}",
-                    mse=f"{m.get('mse', float('nan')):.4f}",
-                    refresh=False,
-                )
-                bar.update(updates - bar.n)
-
-            try:
-                metrics = self.model_stage.fit(
-                    self.buffer, self.rng, progress=progress, should_stop=self._stop_requested
-                )
-                code = metrics.get("model/stop_reason")
-                reason = STOP_REASONS[int(code)] if code is not None else "?"
-                if not bar.disable:
-                    bar.set_postfix_str(", ".join(filter(None, (bar.postfix, f"stop={reason}"))))
-            finally:
-                bar.close()
-            if reason != "interrupted":  # an interrupted phase is redone on --resume
-                c.last_model_step = c.step
-            self.logger.log(metrics, c.step)
-            self.logger.message(
-                f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "
-                f"{metrics.get('model/seconds', 0.0):.0f} s (stop: {reason}), held-out loss "
-                f"{metrics.get('model/val_loss', float('nan')):.1f}, epsilon "
-                f"{metrics.get('model/epsilon', float('nan')):.3g}"
+        try:
+            metrics = self.model_stage.fit(
+                self.buffer, self.rng, progress=progress, should_stop=self._stop_requested
             )
+            code = metrics.get("model/stop_reason")
+            reason = STOP_REASONS[int(code)] if code is not None else "?"
+            if not bar.disable:
+                bar.set_postfix_str(", ".join(filter(None, (bar.postfix, f"stop={reason}"))))
+        finally:
+            bar.close()
+        if reason != "interrupted":  # an interrupted phase is redone on --resume
+            c.last_model_step = start_step
+        self.logger.log(metrics, c.step)
+        self.logger.message(
+            f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "
+            f"{metrics.get('model/seconds', 0.0):.0f} s (stop: {reason}), held-out loss "
+            f"{metrics.get('model/val_loss', float('nan')):.1f}, epsilon "
+            f"{metrics.get('model/epsilon', float('nan')):.3g}"
+        )
+
+    def _during_model_phase(self) -> None:
+        """Called after every latent-model update (the async learner takes in the
+        actor's transitions here)."""
 
     def _evaluate(self) -> None:
         c, t_cfg = self.counters, self.cfg.train
@@ -282,6 +316,10 @@ class Trainer:
             video = self.run_dir / "videos" / f"eval_{c.step:07d}.mp4"
         seed = EVAL_SEED_BASE + 1000 * c.num_evals
         metrics = evaluate(self.env, self.agent, t_cfg.num_eval_episodes, seed, video)
+        self._record_eval(metrics)
+
+    def _record_eval(self, metrics: dict[str, float]) -> None:
+        c = self.counters
         c.num_evals += 1
         c.last_success_rate = metrics["eval/success_rate"]
         c.history["eval_step"].append(c.step)
@@ -296,6 +334,14 @@ class Trainer:
         )
 
     def _flush(self) -> None:
+        """Log the means of what accumulated since the last flush, with the env steps/s
+        and the realised SAC updates per env step over that window."""
+        now, step, updates = time.perf_counter(), self.counters.step, self.agent.num_updates
+        t, s, u = self._tick
+        if step > s:
+            self._acc["time/steps_per_sec"].append((step - s) / max(now - t, 1e-9))
+            self._acc["time/updates_per_step"].append((updates - u) / (step - s))
+        self._tick = (now, step, updates)
         if self._acc:
             self.logger.log(
                 {k: float(np.mean(v)) for k, v in self._acc.items()}, self.counters.step

@@ -1,0 +1,1 @@
+"""The asynchronous actor/learner loop (``train.mode async``)."""

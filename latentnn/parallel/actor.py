@@ -1,0 +1,159 @@
+"""The actor process of the asynchronous loop: it owns the env and steps it.
+
+It acts with the newest weights on the ``WeightBoard``, sends every reset and step to
+the learner over a bounded queue (the learner owns the replay buffer: one insert
+path), runs the evaluations (deterministic episodes, and their videos) and waits only
+where the learner says so (``allowed_step``: the max-lag rule, or a paused model
+phase). Every wait is a short sleep or a put with a timeout that re-checks the stop
+event and the parent, so the actor never hangs: it ends when the learner sets
+``stop``, and on its own when the learner process is gone.
+
+Messages (tuples, first item the kind):
+  ("reset", obs)                                    first frame of an episode
+  ("step", action, reward, next_obs, terminated, truncated, success, version, env_ms)
+  ("eval", metrics)                                 after ``train.eval_every`` episodes
+  ("done",)                                         the step budget is reached
+  ("error", text)                                   the actor failed (traceback)
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import threading
+import time
+import traceback
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from latentnn.config import Config
+
+PUT_TIMEOUT_S = 0.5
+WAIT_POLL_S = 0.002
+NO_LIMIT = 2**62
+
+
+@dataclass
+class ActorSpec:
+    """What the actor needs to start (or resume) acting."""
+
+    cfg: Config
+    run_dir: str
+    start_step: int
+    start_episode: int
+    start_num_evals: int
+    parent_pid: int
+
+
+@dataclass
+class Channels:
+    """The shared objects between learner and actor (made by the learner)."""
+
+    transitions: object  # ctx.Queue, bounded
+    stop: object  # ctx.Event
+    allowed_step: object  # ctx.Value("q"): the actor may act while its step < this
+    board: object  # WeightBoard
+
+
+def _watch_parent(parent_pid: int, stop, poll_s: float = 0.5) -> None:
+    """End the actor when the learner is gone (kill -9 included) and nobody will set
+    ``stop``."""
+    while os.getppid() == parent_pid:
+        time.sleep(poll_s)
+    stop.set()
+    time.sleep(5.0)
+    os._exit(3)
+
+
+class _Sender:
+    def __init__(self, ch: Channels) -> None:
+        self.q, self.stop = ch.transitions, ch.stop
+
+    def __call__(self, msg: tuple) -> bool:
+        """Put ``msg``; False once ``stop`` is set (the learner wants no more)."""
+        while not self.stop.is_set():
+            try:
+                self.q.put(msg, timeout=PUT_TIMEOUT_S)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+
+def actor_main(spec: ActorSpec, ch: Channels) -> None:
+    """Entry point of the actor process."""
+    # Ctrl-C reaches the whole process group: the learner handles it and sets stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(
+        target=_watch_parent, args=(spec.parent_pid, ch.stop), name="parent-watchdog", daemon=True
+    ).start()
+    # at exit, do not wait to flush messages the learner will never read
+    ch.transitions.cancel_join_thread()
+    send = _Sender(ch)
+    try:
+        _act(spec, ch, send)
+    except Exception:  # noqa: BLE001 - hand any failure to the learner, which reports it
+        send(("error", traceback.format_exc()))
+
+
+def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
+    from latentnn.run import make_agent, make_task_env
+    from latentnn.runtime import make_runtime
+    from latentnn.train import EVAL_SEED_BASE, evaluate
+
+    cfg, t_cfg = spec.cfg, spec.cfg.train
+    runtime = make_runtime(replace(t_cfg, num_threads=1))
+    env = make_task_env(cfg, t_cfg.seed)  # every reset is seeded below, as in sync mode
+    agent = make_agent(cfg, env.observation_space.shape, env.action_space.shape[0], runtime)
+    nets = {"encoder": agent.encoder, "actor": agent.actor}
+    torch.manual_seed(t_cfg.seed * 1_000_003 + spec.start_step)
+    rng = np.random.default_rng([t_cfg.seed, spec.start_step])
+    version = ch.board.pull(nets, -1)
+    step, episode, num_evals = spec.start_step, spec.start_episode, spec.start_num_evals
+
+    def reset() -> np.ndarray:
+        obs, _ = env.reset(seed=t_cfg.seed * 100_003 + episode)
+        send(("reset", obs))
+        return obs
+
+    obs = reset()
+    while step < t_cfg.steps and not ch.stop.is_set():
+        while step >= ch.allowed_step.value and not ch.stop.is_set():
+            time.sleep(WAIT_POLL_S)  # the learner is max_lag behind, or a paused phase
+        if ch.stop.is_set():
+            break
+        version = ch.board.pull(nets, version)
+        t0 = time.perf_counter()
+        if step < t_cfg.num_seed_steps:
+            action, acted_by = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32), -1
+        else:
+            action, acted_by = agent.act(obs), version
+        next_obs, reward, term, trunc, info = env.step(action)
+        env_ms = 1000 * (time.perf_counter() - t0)
+        step += 1
+        done = term or trunc
+        success = float(info["success"])
+        if not send(("step", action, reward, next_obs, term, trunc, success, acted_by, env_ms)):
+            break
+        obs = next_obs
+        if done:
+            episode += 1
+            if episode % t_cfg.eval_every == 0:
+                version = ch.board.pull(nets, version)
+                video = None
+                if t_cfg.video_every_evals and num_evals % t_cfg.video_every_evals == 0:
+                    video = Path(spec.run_dir) / "videos" / f"eval_{step:07d}.mp4"
+                seed = EVAL_SEED_BASE + 1000 * num_evals
+                metrics = evaluate(env, agent, t_cfg.num_eval_episodes, seed, video)
+                metrics["eval/policy_version"] = float(version)
+                num_evals += 1
+                send(("eval", metrics))
+            obs = reset()
+    send(("done",))
+    while not ch.stop.wait(timeout=PUT_TIMEOUT_S):
+        pass  # the learner reads what is queued, then sets stop
+    env.close()

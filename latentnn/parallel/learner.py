@@ -1,0 +1,204 @@
+"""The asynchronous loop (``train.mode async``): the learner side.
+
+The learner (this process) owns the replay buffer, the agent's networks and
+optimizers, the latent model, the logger and the checkpoints; the actor process
+(``actor.py``) owns the env. Transitions flow one way, actor -> queue -> buffer;
+weights flow the other way through the newest-only ``WeightBoard``.
+
+Processes, not threads, by measurement (benchmarks/results/async_probe.md, Lift, cpu
+preset, 2 cores): with two threads the env steps 21.7/s but the learner gets 4.5
+updates/s, because robosuite's per-step Python (controller, observables) holds the
+GIL; with two processes it is 15.6 env steps/s and 13.4 updates/s, against 6.3 of
+each in the sync loop. The cost is one pickled frame per step on a queue (24 KiB at
+64 px), which is noise beside a step.
+
+Update-to-data control (``train.updates_per_step``, ``train.max_lag``): the learner
+updates while it owes updates (``Trainer.update_target``) and otherwise waits for
+transitions; it tells the actor how far it may go (``allowed_step``) so that the lag
+never passes ``max_lag`` updates (0: the actor never waits). Steps acted while the
+latent model trains are owed no updates (``Counters.unowed_steps``): the actor keeps
+acting through a model phase, and catching up afterwards would only move the pause
+(``train.pause_for_model`` stops the actor instead, the paper's protocol). The first
+phase, on the demonstrations alone, always runs before acting starts.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue
+import time
+from typing import Any
+
+import torch
+
+from latentnn.errors import LatentnnError
+from latentnn.parallel.actor import NO_LIMIT, ActorSpec, Channels, actor_main
+from latentnn.parallel.weights import WeightBoard
+from latentnn.train import Trainer, _StopFlag
+
+QUEUE_SIZE = 256  # messages (one per env step): a bounded queue, ~6 MiB at 64 px
+DRAIN_MAX = 64  # messages taken in per learner turn, so updates are never starved
+WAIT_S = 0.05  # the longest the learner blocks on an empty queue before re-checking
+JOIN_TIMEOUT_S = 10.0
+
+
+class ActorFailed(LatentnnError):
+    pass
+
+
+class AsyncTrainer(Trainer):
+    """``Trainer`` with acting moved to a process; built by ``run.build_trainer``
+    (``env`` is None here: the actor builds its own)."""
+
+    def run(self) -> dict[str, Any]:
+        cfg, c = self.cfg, self.counters
+        self._started = time.perf_counter() - c.elapsed
+        self._tick = (time.perf_counter(), c.step, self.agent.num_updates)
+        # the actor takes one core's worth of threads; the learner the rest
+        torch.set_num_threads(max(1, torch.get_num_threads() - 1))
+        ctx = torch.multiprocessing.get_context("spawn")
+        self._nets = {"encoder": self.agent.encoder, "actor": self.agent.actor}
+        board = WeightBoard(self._nets, ctx)
+        board.publish(self._nets, self.agent.num_updates)
+        self._ch = Channels(
+            ctx.Queue(maxsize=QUEUE_SIZE), ctx.Event(), ctx.Value("q", 0, lock=False), board
+        )
+        self._in_model_phase, self._actor_done = False, False
+        self._ep_return, self._ep_len, self._episode_ended = 0.0, 0, False
+        self._set_allowed()
+        spec = ActorSpec(cfg, str(self.run_dir), c.step, c.episode, c.num_evals, os.getpid())
+        self._proc = ctx.Process(target=actor_main, args=(spec, self._ch), name="latentnn-actor")
+        self._proc.start()
+        try:
+            with _StopFlag() as stop:
+                self._stop = stop
+                self._loop()
+                interrupted = stop.signum is not None
+        except ActorFailed:
+            self._shutdown_actor()
+            self.checkpoint()  # keep every transition taken in so far
+            raise
+        finally:
+            self._shutdown_actor()
+        self._flush()
+        self.checkpoint()
+        self.logger.close()
+        return self.summary(interrupted)
+
+    def _loop(self) -> None:
+        c, t_cfg = self.counters, self.cfg.train
+        last_ckpt = c.step
+        next_log = (c.step // t_cfg.log_every + 1) * t_cfg.log_every
+        self._maybe_fit_model()
+        while not self._stop_requested():
+            owed = self.updates_owed()
+            self._drain(block=owed == 0)
+            if self._actor_done and c.step >= t_cfg.steps and self.updates_owed() == 0:
+                break
+            if self.updates_owed():
+                t0 = time.perf_counter()
+                self._update()
+                self._ch.board.publish(self._nets, self.agent.num_updates)
+                self._acc["time/update_ms"].append(1000 * (time.perf_counter() - t0))
+            self._set_allowed()
+            self._maybe_fit_model()
+            if self._episode_ended and c.step - last_ckpt >= t_cfg.checkpoint_every:
+                self.checkpoint()
+                last_ckpt = c.step
+            self._episode_ended = False
+            if c.step >= next_log:
+                self._flush()
+                next_log = (c.step // t_cfg.log_every + 1) * t_cfg.log_every
+            self.logger.progress(c.step, ep=str(c.episode), success=f"{c.last_success_rate:.2f}")
+
+    # ---- messages from the actor ------------------------------------------------
+    def _drain(self, block: bool) -> None:
+        """Take in up to ``DRAIN_MAX`` queued messages; if ``block``, wait up to
+        ``WAIT_S`` for the first."""
+        for i in range(DRAIN_MAX):
+            try:
+                msg = (
+                    self._ch.transitions.get(timeout=WAIT_S)
+                    if block and i == 0
+                    else (self._ch.transitions.get_nowait())
+                )
+            except queue.Empty:
+                if not self._proc.is_alive() and not self._actor_done:
+                    raise ActorFailed(
+                        f"the actor process ended unexpectedly (exit code {self._proc.exitcode})"
+                    ) from None
+                return
+            self._handle(msg)
+
+    def _handle(self, msg: tuple) -> None:
+        c, kind = self.counters, msg[0]
+        if kind == "step":
+            action, reward, next_obs, term, trunc, success, version, env_ms = msg[1:]
+            self.buffer.add(action, reward, next_obs, term, version)
+            c.step += 1
+            if self._in_model_phase:
+                c.unowed_steps += 1
+            if version >= 0:
+                self._acc["time/policy_lag"].append(float(self.agent.num_updates - version))
+            self._acc["time/env_ms"].append(env_ms)
+            self._ep_return += reward
+            self._ep_len += 1
+            if term or trunc:
+                self._end_episode(self._ep_return, self._ep_len, {"success": success})
+                self._episode_ended = True
+        elif kind == "reset":
+            self.buffer.start_episode(msg[1])
+            self._ep_return, self._ep_len = 0.0, 0
+        elif kind == "eval":
+            self._record_eval(msg[1])
+        elif kind == "done":
+            self._actor_done = True
+        elif kind == "error":
+            (self.run_dir / "actor_error.txt").write_text(msg[1])
+            last = msg[1].strip().splitlines()[-1]
+            raise ActorFailed(f"the actor process failed: {last} (see actor_error.txt)")
+
+    # ---- flow control -------------------------------------------------------------
+    def _set_allowed(self) -> None:
+        """The env step the actor may reach: unlimited without ``max_lag``, during a
+        model phase (unless paused) and otherwise as far as keeps the lag within
+        ``max_lag`` updates."""
+        c, t_cfg = self.counters, self.cfg.train
+        if self._in_model_phase:
+            # the first phase (demos only) has no earlier model to act beside: it runs
+            # before acting starts, as in the sync loop
+            first = c.last_model_step < 0
+            allowed = c.step if t_cfg.pause_for_model or first else NO_LIMIT
+        elif t_cfg.max_lag == 0:
+            allowed = NO_LIMIT
+        else:
+            owed = self.updates_owed()
+            ahead = math.floor((t_cfg.max_lag - owed) / t_cfg.updates_per_step)
+            # at least one step when nothing is owed, or a max_lag below
+            # updates_per_step would stop both sides
+            allowed = c.step + (max(1, ahead) if owed == 0 else max(0, ahead))
+        self._ch.allowed_step.value = allowed
+
+    def _fit_model(self) -> None:
+        self._in_model_phase = True
+        self._set_allowed()
+        try:
+            super()._fit_model()
+        finally:
+            self._in_model_phase = False
+            self._set_allowed()
+
+    def _during_model_phase(self) -> None:
+        self._drain(block=False)
+        self._set_allowed()
+
+    def _shutdown_actor(self) -> None:
+        """Stop the actor: ask, then terminate, then kill; each step bounded."""
+        self._ch.stop.set()
+        self._proc.join(timeout=JOIN_TIMEOUT_S)
+        for end in (self._proc.terminate, self._proc.kill):
+            if not self._proc.is_alive():
+                break
+            end()
+            self._proc.join(timeout=JOIN_TIMEOUT_S)

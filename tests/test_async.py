@@ -1,0 +1,208 @@
+"""The asynchronous actor/learner loop (latentnn/parallel) on the fake env."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from latentnn.checkpoint import find_checkpoint, load_state
+from latentnn.demos.collect import collect_demos
+from latentnn.demos.io import load_demos, save_demos
+from latentnn.parallel.weights import WeightBoard
+from latentnn.run import build_trainer
+from tests.helpers import debug_config
+from tests.test_train import read_csv
+
+CLI = [sys.executable, "-m", "latentnn.cli"]
+
+
+@pytest.fixture(scope="module")
+def fake_demos(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("demos") / "fake.hdf5"
+    episodes, _ = collect_demos("fake", 5, image_size=32, seed=0)
+    save_demos(path, episodes, task="fake", image_size=32, camera_names=("top", "local"))
+    return path
+
+
+def async_config(**overrides):
+    return debug_config(**{"train.mode": "async", "train.num_threads": 1, **overrides})
+
+
+def online_versions(trainer) -> np.ndarray:
+    """Policy versions of the online transitions, in the order they were acted."""
+    buf = trainer.buffer
+    ring = slice(buf.num_demo_slots, buf.num_demo_slots + buf._filled)
+    return buf.policy_version[ring][buf.valid[ring]]
+
+
+def test_async_learns_the_fake_task_and_holds_the_update_ratio(tmp_path, fake_demos):
+    steps, max_lag = 600, 10
+    cfg = async_config(**{"train.steps": steps, "train.max_lag": max_lag, "train.log_every": 200})
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    summary = trainer.run()
+    assert summary["step"] == steps and not summary["interrupted"]
+    # the same bar as the sync loop's test on this task (test_train.py)
+    assert max(summary["eval_success"]) >= 0.5
+    # every step owed one update, and the learner paid them all
+    assert trainer.agent.num_updates == steps
+    versions = online_versions(trainer)
+    assert len(versions) == steps == trainer.buffer.num_online
+    # weights reach the actor: the policy version rises through the run, newest-only
+    assert np.all(np.diff(versions) >= 0) and versions[-1] > versions[0] + steps // 2
+    # max_lag: when the actor took its k-th step (1-based) the learner had done at least
+    # k - 1 - max_lag of the k - 1 updates owed (one more for the step in hand)
+    k = np.arange(1, steps + 1)
+    assert np.all(versions >= k - 1 - max_lag - 1)
+    rows = read_csv(tmp_path / "run" / "train.csv")
+    ratios = [float(r["time/updates_per_step"]) for r in rows if r.get("time/updates_per_step")]
+    assert len(ratios) >= 3 and all(abs(r - 1.0) <= 0.1 for r in ratios)
+    lags = [float(r["time/policy_lag"]) for r in rows if r.get("time/policy_lag")]
+    assert lags and max(lags) <= max_lag + 2
+
+
+def test_async_fractional_ratio_without_max_lag(tmp_path, fake_demos):
+    # updates_per_step 0.5 and an actor that never waits: the learner still pays what it owes
+    cfg = async_config(**{"train.steps": 300, "train.max_lag": 0, "train.updates_per_step": 0.5})
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    assert trainer.run()["step"] == 300
+    assert trainer.agent.num_updates == 150
+
+
+def test_a_model_phase_does_not_stop_the_actor_unless_paused(tmp_path, fake_demos):
+    # phases of 150 latent updates: the actor keeps stepping through them (steps the learner
+    # takes in during a phase owe no SAC updates); paused, it steps at most max_lag more.
+    # The first phase (step 0, demos only) always runs before acting starts.
+    for pause, name in ((False, "free"), (True, "paused")):
+        cfg = async_config(
+            **{
+                "train.method": "full",
+                "train.steps": 300,
+                "train.max_lag": 10,
+                "train.pause_for_model": pause,
+                "latent.max_updates": 150,
+                "latent.model_every": 100,
+            }
+        )
+        cfg.latent.min_updates = 150  # no early plateau stop
+        trainer = build_trainer(cfg, fake_demos, tmp_path / name, progress=False)
+        assert trainer.run()["step"] == 300
+        c = trainer.counters
+        phases = read_csv(tmp_path / name / "model.csv")
+        assert len(phases) >= 2
+        assert int(phases[0]["step"]) == 0 and int(phases[1]["step"]) >= 100
+        if pause:
+            assert c.unowed_steps <= 11 * (len(phases) - 1)
+        else:
+            assert c.unowed_steps >= 50
+        assert trainer.agent.num_updates == 300 - c.unowed_steps
+
+
+def test_kill_9_during_async_run_then_resume(tmp_path, fake_demos):
+    run = tmp_path / "run"
+    args = [
+        *CLI,
+        "train",
+        "--preset",
+        "debug",
+        "--task",
+        "fake",
+        "--method",
+        "rad+is+vc",
+        "--demos",
+        str(fake_demos),
+        "--run-dir",
+        str(run),
+        "--train.mode",
+        "async",
+        "--train.checkpoint-every",
+        "50",
+        "--no-progress",
+    ]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [*args, "--steps", "100000"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline:
+            ckpt = find_checkpoint(run)
+            if ckpt is not None and load_state(ckpt)["counters"]["step"] >= 150:
+                break
+            time.sleep(0.5)
+        actor = _children(proc.pid)
+        assert actor, "the async run has an actor process"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+        # the actor notices that its learner is gone and ends by itself
+        deadline = time.time() + 30
+        while time.time() < deadline and any(_alive(p) for p in actor):
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in actor)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    killed_at = load_state(find_checkpoint(run))["counters"]["step"]
+    assert killed_at >= 150
+    done = subprocess.run(
+        [*args, "--steps", str(killed_at + 100), "--resume"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    state = load_state(find_checkpoint(run))
+    c = state["counters"]
+    assert c["step"] == killed_at + 100
+    # counters agree with the buffer: one online transition per env step, and no
+    # demonstration frame lost
+    valid = np.load(find_checkpoint(run) / "replay_valid.npy")
+    frames = np.load(find_checkpoint(run) / "replay_frames.npy", mmap_mode="r")
+    demos, _ = load_demos(fake_demos, image_size=32, task="fake")
+    n_demo_slots = sum(ep.length + 1 for ep in demos)
+    assert int(valid[n_demo_slots:].sum()) == c["step"]
+    assert np.array_equal(frames[:n_demo_slots], np.concatenate([ep.obs for ep in demos]))
+    assert state["agent"]["num_updates"] == c["step"]
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(x) for x in out.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_weight_board_is_newest_only_and_whole():
+    import multiprocessing as mp
+
+    src = torch.nn.Linear(4, 3)
+    dst = torch.nn.Linear(4, 3)
+    board = WeightBoard({"net": src}, mp.get_context("spawn"))
+    assert board.pull({"net": dst}, -1) == -1  # nothing published yet: version -1 kept
+    for version in (1, 2, 3):
+        with torch.no_grad():
+            src.weight.fill_(float(version))
+        board.publish({"net": src}, version)
+    # three publications, one read: the reader gets the newest, never an older copy
+    assert board.pull({"net": dst}, -1) == 3
+    assert torch.equal(dst.weight, src.weight) and torch.equal(dst.bias, src.bias)
+    with torch.no_grad():
+        dst.weight.zero_()
+    assert board.pull({"net": dst}, 3) == 3  # same version: no copy
+    assert float(dst.weight.detach().abs().sum()) == 0.0
