@@ -51,7 +51,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
     from latentnn.envs import make_env
 
     episodes, stats = collect_demos(
-        args.task, args.num_demos, image_size=args.image_size, seed=args.seed
+        args.task, args.num_demos, image_size=args.image_size, seed=args.seed, progress=True
     )
     env = make_env(args.task, image_size=args.image_size)
     save_demos(
@@ -83,6 +83,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     summary = trainer.run()
     state = "interrupted, checkpoint saved" if summary["interrupted"] else "done"
+    if summary["reached_target"] and not summary["interrupted"]:
+        state = f"reached eval success >= {cfg.train.stop_at_success:g}"
     print(
         f"{state}: {summary['step']} env steps, {summary['episode']} episodes, "
         f"last eval success rate {_rate(summary['last_success_rate'])}, "

@@ -232,9 +232,12 @@ class TrainConfig:
     fast_cpu: bool = True
     """On CPU: channels_last + bf16 autocast where the CPU supports bf16."""
     num_threads: int = 0
-    """torch threads; 0 = number of cores."""
+    """torch threads; 0 = number of cores (async: the learner's, 0 = cores - 1; the actor
+    uses one)."""
     video_every_evals: int = 0
     """Save an eval video every this many evaluations (0 = never)."""
+    stop_at_success: float = 0.0
+    """End the run at the first eval whose success rate reaches this (0 = never)."""
     mode: str = "sync"
     """sync (act, then update; bit-reproducible) or async (an actor process steps the
     env while the learner updates; latentnn/parallel)."""
@@ -242,6 +245,11 @@ class TrainConfig:
     """async: the actor waits while the learner is more than this many updates behind
     updates_per_step x env steps (0 = never wait). Steps acted during a latent-model
     phase are not owed updates (the actor keeps acting; the paper's robot stopped)."""
+    eval_lead: int = 400
+    """async: while the actor evaluates, the learner may run this many updates ahead of
+    updates_per_step x env steps (its core idles otherwise); the actor's next steps
+    owe none until the ratio is back. Lift, cpu preset: 6.63 / 6.41 env steps/s with 400
+    vs 6.29 / 6.20 with 0 (benchmarks/results/async_lead)."""
     pause_for_model: bool = False
     """async: stop acting during a latent-model phase (the paper's protocol)."""
 
@@ -462,10 +470,10 @@ def validate(cfg: Config) -> None:
         raise LatentnnError(f"agent.encoder_chunk must be >= 0, got {cfg.agent.encoder_chunk}")
     if cfg.train.mode not in ("sync", "async"):
         raise LatentnnError(f"train.mode must be sync or async, got {cfg.train.mode!r}")
-    if not cfg.train.updates_per_step > 0 or cfg.train.max_lag < 0:
+    if not cfg.train.updates_per_step > 0 or min(cfg.train.max_lag, cfg.train.eval_lead) < 0:
         raise LatentnnError(
-            f"need train.updates_per_step > 0 and train.max_lag >= 0, got "
-            f"{cfg.train.updates_per_step} and {cfg.train.max_lag}"
+            f"need train.updates_per_step > 0 and train.max_lag, train.eval_lead >= 0, got "
+            f"{cfg.train.updates_per_step}, {cfg.train.max_lag}, {cfg.train.eval_lead}"
         )
     if cfg.train.device not in ("auto", "cpu", "cuda"):
         raise LatentnnError(f"train.device must be auto, cpu or cuda, got {cfg.train.device!r}")

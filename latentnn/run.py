@@ -37,6 +37,8 @@ RESUMABLE_KEYS = {
     "train.mode",
     "train.max_lag",
     "train.pause_for_model",
+    "train.stop_at_success",
+    "train.eval_lead",
     "preset",
 }
 

@@ -11,6 +11,7 @@ import math
 import signal
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -81,9 +82,15 @@ class _StopFlag:
 
 
 def evaluate(
-    env, agent: Agent, num_episodes: int, seed: int, video_path: Path | None = None
+    env,
+    agent: Agent,
+    num_episodes: int,
+    seed: int,
+    video_path: Path | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, float]:
-    """Deterministic-action episodes; optional mp4 of the first (both cameras)."""
+    """Deterministic-action episodes; optional mp4 of the first (both cameras).
+    ``progress(episodes_done)`` is called after each episode."""
     returns, successes, lengths, frames = [], [], [], []
     for i in range(num_episodes):
         obs, info = env.reset(seed=seed + i)
@@ -98,6 +105,8 @@ def evaluate(
         returns.append(ret)
         successes.append(float(info["success"]))
         lengths.append(n)
+        if progress is not None:
+            progress(i + 1)
     if frames:
         write_video(video_path, frames)
     return {
@@ -194,6 +203,8 @@ class Trainer:
                     self._end_episode(ep_return, ep_len, info)
                     if c.episode % t_cfg.eval_every == 0:
                         self._evaluate()
+                        if self.reached_target():
+                            break
                     if c.step - last_ckpt >= t_cfg.checkpoint_every:
                         self.checkpoint()
                         last_ckpt = c.step
@@ -209,9 +220,15 @@ class Trainer:
         self.logger.close()
         return self.summary(interrupted)
 
+    def reached_target(self) -> bool:
+        """``train.stop_at_success``: the last eval reached it (the run ends there)."""
+        target = self.cfg.train.stop_at_success
+        return target > 0 and self.counters.last_success_rate >= target
+
     def summary(self, interrupted: bool) -> dict[str, Any]:
         c = self.counters
         return {
+            "reached_target": self.reached_target(),
             "step": c.step,
             "episode": c.episode,
             "interrupted": interrupted,
@@ -315,7 +332,13 @@ class Trainer:
         if t_cfg.video_every_evals and c.num_evals % t_cfg.video_every_evals == 0:
             video = self.run_dir / "videos" / f"eval_{c.step:07d}.mp4"
         seed = EVAL_SEED_BASE + 1000 * c.num_evals
-        metrics = evaluate(self.env, self.agent, t_cfg.num_eval_episodes, seed, video)
+        bar = self.logger.sub_bar(t_cfg.num_eval_episodes, "eval", "ep")
+        try:
+            metrics = evaluate(
+                self.env, self.agent, t_cfg.num_eval_episodes, seed, video, bar.update
+            )
+        finally:
+            bar.close()
         self._record_eval(metrics)
 
     def _record_eval(self, metrics: dict[str, float]) -> None:

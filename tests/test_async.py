@@ -31,7 +31,10 @@ def fake_demos(tmp_path_factory) -> Path:
 
 
 def async_config(**overrides):
-    return debug_config(**{"train.mode": "async", "train.num_threads": 1, **overrides})
+    # eval_lead 0: the learner pays exactly what it owes (the lead has its own test)
+    return debug_config(
+        **{"train.mode": "async", "train.num_threads": 1, "train.eval_lead": 0, **overrides}
+    )
 
 
 def online_versions(trainer) -> np.ndarray:
@@ -206,3 +209,35 @@ def test_weight_board_is_newest_only_and_whole():
         dst.weight.zero_()
     assert board.pull({"net": dst}, 3) == 3  # same version: no copy
     assert float(dst.weight.detach().abs().sum()) == 0.0
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_stop_at_success_ends_the_run_at_the_first_eval_that_reaches_it(tmp_path, fake_demos, mode):
+    cfg = async_config(**{"train.mode": mode, "train.steps": 5000, "train.stop_at_success": 0.5})
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    summary = trainer.run()
+    assert summary["reached_target"] and not summary["interrupted"]
+    # ends at the first eval >= 0.5 (the fake task needs a few hundred steps), not the budget
+    assert summary["eval_success"][-1] >= 0.5 and max(summary["eval_success"][:-1] + [0]) < 0.5
+    assert summary["step"] == summary["eval_step"][-1] < 5000
+    assert load_state(find_checkpoint(tmp_path / "run"))["counters"]["step"] == summary["step"]
+
+
+def test_eval_lead_lets_the_learner_bank_updates_only_while_the_actor_evaluates(
+    tmp_path, fake_demos
+):
+    # long evals (30 episodes of up to 20 steps) and a learner that is allowed 40 updates
+    # ahead while they last: it pays every owed update and never more than 40 extra
+    cfg = async_config(
+        **{
+            "train.steps": 300,
+            "train.num_eval_episodes": 30,
+            "train.eval_lead": 40,
+            "train.max_lag": 5,
+        }
+    )
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    assert trainer.run()["step"] == 300
+    assert 300 <= trainer.agent.num_updates <= 340
+    versions = online_versions(trainer)
+    assert np.all(np.diff(versions) >= 0)

@@ -54,6 +54,7 @@ def collect_demos(
     seed: int = 0,
     max_attempts: int | None = None,
     env_kwargs: dict | None = None,
+    progress: bool = False,
 ) -> tuple[list[Episode], dict[str, Any]]:
     """Roll out ``task``'s scripted policy until ``num_demos`` episodes succeed.
 
@@ -62,8 +63,10 @@ def collect_demos(
     reproducible on its own. Failed attempts are dropped.
     Returns ``(episodes, stats)`` with stats ``attempts``, ``successes``,
     ``success_rate``, ``lengths`` (of the kept episodes), ``total_steps`` and
-    ``camera_names`` (for ``save_demos``).
+    ``camera_names`` (for ``save_demos``). ``progress``: a bar of kept demos (stderr).
     """
+    from tqdm import tqdm
+
     if num_demos < 1:
         raise LatentnnError(f"num_demos must be >= 1, got {num_demos}")
     if max_attempts is None:
@@ -71,6 +74,7 @@ def collect_demos(
     env = make_env(task, image_size=image_size, seed=seed, **(env_kwargs or {}))
     episodes: list[Episode] = []
     attempts = 0
+    bar = tqdm(total=num_demos, desc=f"scripted {task} demos", unit="demo", disable=not progress)
     try:
         while len(episodes) < num_demos:
             if attempts >= max_attempts:
@@ -85,8 +89,11 @@ def collect_demos(
             attempts += 1
             if ep.success:
                 episodes.append(ep)
+                bar.update(1)
+            bar.set_postfix(attempts=attempts, refresh=False)
         camera_names = tuple(env.camera_names)
     finally:
+        bar.close()
         env.close()
     lengths = [ep.length for ep in episodes]
     stats = {

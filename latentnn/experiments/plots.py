@@ -64,9 +64,10 @@ def plot_task(task: str, rows: list[dict[str, float]], path: Path) -> None:
         lo = [max(0.0, r["mean"] - r["std"]) for r in pts]
         hi = [min(1.0, r["mean"] + r["std"]) for r in pts]
         color = COLORS.get(method)
-        (line,) = ax.plot(
-            x, m, color=color, label=f"{LABELS.get(method, method)} (n={seeds})", lw=1.6
-        )
+        label = f"{LABELS.get(method, method)} (n={seeds})"
+        # dots where a single run was evaluated (with several seeds the grid is shared)
+        marker = "o" if seeds == 1 else None
+        (line,) = ax.plot(x, m, color=color, label=label, lw=1.6, marker=marker, ms=3)
         ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
     ax.set_title(task)
     ax.set_xlabel("env steps")

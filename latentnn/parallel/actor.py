@@ -11,6 +11,8 @@ event and the parent, so the actor never hangs: it ends when the learner sets
 Messages (tuples, first item the kind):
   ("reset", obs)                                    first frame of an episode
   ("step", action, reward, next_obs, terminated, truncated, success, version, env_ms)
+  ("eval_start",)                                   an evaluation begins
+  ("eval_episode", episodes_done)                   during an evaluation (progress)
   ("eval", metrics)                                 after ``train.eval_every`` episodes
   ("done",)                                         the step budget is reached
   ("error", text)                                   the actor failed (traceback)
@@ -148,7 +150,15 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
                 if t_cfg.video_every_evals and num_evals % t_cfg.video_every_evals == 0:
                     video = Path(spec.run_dir) / "videos" / f"eval_{step:07d}.mp4"
                 seed = EVAL_SEED_BASE + 1000 * num_evals
-                metrics = evaluate(env, agent, t_cfg.num_eval_episodes, seed, video)
+                send(("eval_start",))
+                metrics = evaluate(
+                    env,
+                    agent,
+                    t_cfg.num_eval_episodes,
+                    seed,
+                    video,
+                    lambda done: send(("eval_episode", done)),
+                )
                 metrics["eval/policy_version"] = float(version)
                 num_evals += 1
                 send(("eval", metrics))

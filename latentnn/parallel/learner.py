@@ -55,8 +55,10 @@ class AsyncTrainer(Trainer):
         cfg, c = self.cfg, self.counters
         self._started = time.perf_counter() - c.elapsed
         self._tick = (time.perf_counter(), c.step, self.agent.num_updates)
-        # the actor takes one core's worth of threads; the learner the rest
-        torch.set_num_threads(max(1, torch.get_num_threads() - 1))
+        # the actor takes one core; by default the learner the rest (an explicit
+        # train.num_threads is the learner's own)
+        if cfg.train.num_threads == 0:
+            torch.set_num_threads(max(1, torch.get_num_threads() - 1))
         ctx = torch.multiprocessing.get_context("spawn")
         self._nets = {"encoder": self.agent.encoder, "actor": self.agent.actor}
         board = WeightBoard(self._nets, ctx)
@@ -66,6 +68,9 @@ class AsyncTrainer(Trainer):
         )
         self._in_model_phase, self._actor_done = False, False
         self._ep_return, self._ep_len, self._episode_ended = 0.0, 0, False
+        self._eval_bar = None
+        self._target_hit = False
+        self._actor_evaluating = False
         self._set_allowed()
         spec = ActorSpec(cfg, str(self.run_dir), c.step, c.episode, c.num_evals, os.getpid())
         self._proc = ctx.Process(target=actor_main, args=(spec, self._ch), name="latentnn-actor")
@@ -80,6 +85,8 @@ class AsyncTrainer(Trainer):
             self.checkpoint()  # keep every transition taken in so far
             raise
         finally:
+            if self._eval_bar is not None:
+                self._eval_bar.close()
             self._shutdown_actor()
         self._flush()
         self.checkpoint()
@@ -92,11 +99,12 @@ class AsyncTrainer(Trainer):
         next_log = (c.step // t_cfg.log_every + 1) * t_cfg.log_every
         self._maybe_fit_model()
         while not self._stop_requested():
-            owed = self.updates_owed()
-            self._drain(block=owed == 0)
+            self._drain(block=not self._may_update())
             if self._actor_done and c.step >= t_cfg.steps and self.updates_owed() == 0:
                 break
-            if self.updates_owed():
+            if self._target_hit:  # train.stop_at_success, checked at each new eval
+                break
+            if self._may_update():
                 t0 = time.perf_counter()
                 self._update()
                 self._ch.board.publish(self._nets, self.agent.num_updates)
@@ -130,6 +138,8 @@ class AsyncTrainer(Trainer):
                     ) from None
                 return
             self._handle(msg)
+            if self._target_hit:
+                return  # take in nothing after the eval that ends the run
 
     def _handle(self, msg: tuple) -> None:
         c, kind = self.counters, msg[0]
@@ -150,8 +160,19 @@ class AsyncTrainer(Trainer):
         elif kind == "reset":
             self.buffer.start_episode(msg[1])
             self._ep_return, self._ep_len = 0.0, 0
+        elif kind == "eval_start":
+            self._actor_evaluating = True
+        elif kind == "eval_episode":
+            if self._eval_bar is None:
+                self._eval_bar = self.logger.sub_bar(self.cfg.train.num_eval_episodes, "eval", "ep")
+            self._eval_bar.update(msg[1] - self._eval_bar.n)
         elif kind == "eval":
+            if self._eval_bar is not None:
+                self._eval_bar.close()
+                self._eval_bar = None
+            self._actor_evaluating = False
             self._record_eval(msg[1])
+            self._target_hit = self.reached_target()
         elif kind == "done":
             self._actor_done = True
         elif kind == "error":
@@ -160,6 +181,14 @@ class AsyncTrainer(Trainer):
             raise ActorFailed(f"the actor process failed: {last} (see actor_error.txt)")
 
     # ---- flow control -------------------------------------------------------------
+    def _may_update(self) -> bool:
+        """Owed updates, or (while the actor evaluates and its steps pause) up to
+        ``train.eval_lead`` updates ahead, which the actor's next steps then use."""
+        if self.updates_owed():
+            return True
+        lead = self.cfg.train.eval_lead if self._actor_evaluating else 0
+        return self.agent.num_updates < self.update_target() + lead
+
     def _set_allowed(self) -> None:
         """The env step the actor may reach: unlimited without ``max_lag``, during a
         model phase (unless paused) and otherwise as far as keeps the lag within
@@ -173,11 +202,11 @@ class AsyncTrainer(Trainer):
         elif t_cfg.max_lag == 0:
             allowed = NO_LIMIT
         else:
-            owed = self.updates_owed()
+            owed = self.update_target() - self.agent.num_updates  # < 0: updates banked
             ahead = math.floor((t_cfg.max_lag - owed) / t_cfg.updates_per_step)
             # at least one step when nothing is owed, or a max_lag below
             # updates_per_step would stop both sides
-            allowed = c.step + (max(1, ahead) if owed == 0 else max(0, ahead))
+            allowed = c.step + (max(1, ahead) if owed <= 0 else max(0, ahead))
         self._ch.allowed_step.value = allowed
 
     def _fit_model(self) -> None:
