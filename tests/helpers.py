@@ -50,6 +50,17 @@ def fake_buffer(cfg, num_steps: int = 200, num_demos: int = 3, seed: int = 0) ->
     return buf
 
 
+def cli_train_args(demos, run_dir, *extra: str) -> list[str]:
+    """``latentnn train`` in a subprocess: debug preset, fake task, rad+is+vc, no bar."""
+    import sys
+
+    return [
+        *(sys.executable, "-m", "latentnn.cli", "train"),
+        *("--preset", "debug", "--task", "fake", "--method", "rad+is+vc"),
+        *("--demos", str(demos), "--run-dir", str(run_dir), "--no-progress", *extra),
+    ]
+
+
 def record_pid_and_sleep(path: str, seconds: float = 60.0) -> None:
     """A stand-in sweep job: write this process's pid to ``path``, then sleep."""
     import os

@@ -3,31 +3,18 @@
 import os
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from latentnn.checkpoint import find_checkpoint, load_state
-from latentnn.demos.collect import collect_demos
-from latentnn.demos.io import load_demos, save_demos
+from latentnn.demos.io import load_demos
 from latentnn.parallel.weights import WeightBoard
 from latentnn.run import build_trainer
-from tests.helpers import debug_config
+from tests.helpers import cli_train_args, debug_config
 from tests.test_train import read_csv
-
-CLI = [sys.executable, "-m", "latentnn.cli"]
-
-
-@pytest.fixture(scope="module")
-def fake_demos(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("demos") / "fake.hdf5"
-    episodes, _ = collect_demos("fake", 5, image_size=32, seed=0)
-    save_demos(path, episodes, task="fake", image_size=32, camera_names=("top", "local"))
-    return path
 
 
 def async_config(**overrides):
@@ -108,25 +95,9 @@ def test_a_model_phase_does_not_stop_the_actor_unless_paused(tmp_path, fake_demo
 
 def test_kill_9_during_async_run_then_resume(tmp_path, fake_demos):
     run = tmp_path / "run"
-    args = [
-        *CLI,
-        "train",
-        "--preset",
-        "debug",
-        "--task",
-        "fake",
-        "--method",
-        "rad+is+vc",
-        "--demos",
-        str(fake_demos),
-        "--run-dir",
-        str(run),
-        "--train.mode",
-        "async",
-        "--train.checkpoint-every",
-        "50",
-        "--no-progress",
-    ]
+    args = cli_train_args(
+        fake_demos, run, "--train.mode", "async", "--train.checkpoint-every", "50"
+    )
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
         [*args, "--steps", "100000"],

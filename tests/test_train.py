@@ -11,21 +11,11 @@ import numpy as np
 import pytest
 
 from latentnn.checkpoint import find_checkpoint, load_state
-from latentnn.demos.collect import collect_demos
-from latentnn.demos.io import save_demos
 from latentnn.errors import LatentnnError
 from latentnn.run import build_trainer
-from tests.helpers import debug_config
+from tests.helpers import cli_train_args, debug_config
 
 CLI = [sys.executable, "-m", "latentnn.cli"]
-
-
-@pytest.fixture(scope="module")
-def fake_demos(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("demos") / "fake.hdf5"
-    episodes, _ = collect_demos("fake", 5, image_size=32, seed=0)
-    save_demos(path, episodes, task="fake", image_size=32, camera_names=("top", "local"))
-    return path
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -117,23 +107,7 @@ def test_config_diff_reads_fields_an_older_checkpoint_lacks_as_defaults():
 def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
     run = tmp_path / "cli-run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    args = [
-        *CLI,
-        "train",
-        "--preset",
-        "debug",
-        "--task",
-        "fake",
-        "--method",
-        "rad+is+vc",
-        "--demos",
-        str(fake_demos),
-        "--steps",
-        "250",
-        "--run-dir",
-        str(run),
-        "--no-progress",
-    ]
+    args = cli_train_args(fake_demos, run, "--steps", "250")
     done = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "eval success" in done.stderr + done.stdout
@@ -158,7 +132,7 @@ def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
 
     # a longer run stopped by SIGTERM checkpoints where it was and resumes from there
     proc = subprocess.Popen(
-        [*args[:-5], "--steps", "100000", "--run-dir", str(run), "--resume", "--no-progress"],
+        cli_train_args(fake_demos, run, "--steps", "100000", "--resume"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
