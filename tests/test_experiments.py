@@ -526,3 +526,12 @@ def test_sweep_worker_does_not_outlive_a_killed_sweep(tmp_path):
         if pid_file.exists() and pid_file.read_text():
             with contextlib.suppress(ProcessLookupError):
                 os.kill(int(pid_file.read_text()), signal.SIGKILL)
+
+
+def test_default_workers_leave_a_core_for_each_async_actor(monkeypatch):
+    from latentnn.experiments import sweep
+
+    monkeypatch.setattr(sweep.os, "sched_getaffinity", lambda pid: set(range(4)))
+    assert sweep.default_workers(1) == 4
+    assert sweep.default_workers(1, async_mode=True) == 2
+    assert sweep.default_workers(2, async_mode=True) == 1

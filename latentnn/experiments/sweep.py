@@ -260,8 +260,11 @@ def run_ray(
             ray.shutdown()
 
 
-def default_workers(threads: int) -> int:
-    return max(1, len(os.sched_getaffinity(0)) // max(1, threads))
+def default_workers(threads: int, async_mode: bool = False) -> int:
+    """Runs side by side: one per ``threads`` cores, or per ``threads`` + 1 for async
+    runs (their actor process takes a core of its own)."""
+    per_run = max(1, threads) + (1 if async_mode else 0)
+    return max(1, len(os.sched_getaffinity(0)) // per_run)
 
 
 def run_sweep(
@@ -295,8 +298,12 @@ def run_sweep(
         if todo and ray_address:
             results |= run_ray(todo, ray_address, gpus_per_run, on_result)
         elif todo:
-            n = min(workers or default_workers(todo[0].threads), len(todo))
-            log(f"sweep: {len(todo)} runs on {n} local worker(s), {todo[0].threads} thread(s) each")
+            is_async = todo[0].overrides.get("train.mode") == "async"
+            n = min(workers or default_workers(todo[0].threads, is_async), len(todo))
+            log(
+                f"sweep: {len(todo)} runs on {n} local worker(s), {todo[0].threads} thread(s) "
+                f"each{' + an actor process' if is_async else ''}"
+            )
             results |= run_local(todo, n, on_result)
     except KeyboardInterrupt:
         # the workers got the same SIGINT: running trainers checkpoint and stop
