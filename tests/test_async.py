@@ -212,3 +212,25 @@ def test_eval_lead_lets_the_learner_bank_updates_only_while_the_actor_evaluates(
     assert 300 <= trainer.agent.num_updates <= 340
     versions = online_versions(trainer)
     assert np.all(np.diff(versions) >= 0)
+
+
+def test_sigterm_to_the_process_group_stops_an_async_run_cleanly(tmp_path, fake_demos):
+    # as from a terminal's Ctrl-C or a service manager: both processes get the signal; the
+    # actor stops acting, the learner checkpoints and exits with 130 (not "actor failed")
+    run = tmp_path / "run"
+    args = cli_train_args(fake_demos, run, "--train.mode", "async", "--steps", "100000")
+    proc = subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and not (run / "eval.csv").exists():
+            time.sleep(0.5)
+        os.killpg(proc.pid, signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert "interrupted, checkpoint saved" in out and "actor" not in err
+    assert load_state(find_checkpoint(run))["counters"]["step"] > 0

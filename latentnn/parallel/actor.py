@@ -88,8 +88,10 @@ class _Sender:
 
 def actor_main(spec: ActorSpec, ch: Channels) -> None:
     """Entry point of the actor process."""
-    # Ctrl-C reaches the whole process group: the learner handles it and sets stop
+    # Ctrl-C (and a SIGTERM to the process group) reach both processes: the learner
+    # handles them and checkpoints; the actor just stops acting
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, lambda signum, frame: ch.stop.set())
     threading.Thread(
         target=_watch_parent, args=(spec.parent_pid, ch.stop), name="parent-watchdog", daemon=True
     ).start()

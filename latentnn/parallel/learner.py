@@ -132,7 +132,8 @@ class AsyncTrainer(Trainer):
                     else (self._ch.transitions.get_nowait())
                 )
             except queue.Empty:
-                if not self._proc.is_alive() and not self._actor_done:
+                dead = not self._proc.is_alive() and not self._actor_done
+                if dead and not self._stop_requested():  # else: stopped with the learner
                     raise ActorFailed(
                         f"the actor process ended unexpectedly (exit code {self._proc.exitcode})"
                     ) from None
