@@ -88,11 +88,16 @@ def evaluate(
     seed: int,
     video_path: Path | None = None,
     progress: Callable[[int], None] | None = None,
-) -> dict[str, float]:
+    should_stop: Callable[[], bool] | None = None,
+) -> dict[str, float] | None:
     """Deterministic-action episodes; optional mp4 of the first (both cameras).
-    ``progress(episodes_done)`` is called after each episode."""
+    ``progress(episodes_done)`` is called after each episode. ``should_stop()`` is asked
+    before each episode: True abandons the evaluation (Ctrl-C must not wait for tens of
+    episodes) and returns None, since a part of the episodes is not the eval."""
     returns, successes, lengths, frames = [], [], [], []
     for i in range(num_episodes):
+        if should_stop is not None and should_stop():
+            return None
         obs, info = env.reset(seed=seed + i)
         done, ret, n = False, 0.0, 0
         if video_path is not None and i == 0:
@@ -335,11 +340,18 @@ class Trainer:
         bar = self.logger.sub_bar(t_cfg.num_eval_episodes, "eval", "ep")
         try:
             metrics = evaluate(
-                self.env, self.agent, t_cfg.num_eval_episodes, seed, video, bar.update
+                self.env,
+                self.agent,
+                t_cfg.num_eval_episodes,
+                seed,
+                video,
+                bar.update,
+                self._stop_requested,
             )
         finally:
             bar.close()
-        self._record_eval(metrics)
+        if metrics is not None:  # None: abandoned on Ctrl-C / SIGTERM
+            self._record_eval(metrics)
 
     def _record_eval(self, metrics: dict[str, float]) -> None:
         c = self.counters

@@ -241,3 +241,23 @@ def test_full_with_the_release_recipe_end_to_end(tmp_path, fake_demos):
     ]
     demo = [float(r["explore/demo_bonus_rate"]) for r in rows if r.get("explore/demo_bonus_rate")]
     assert online and demo and all(0.0 <= x <= 1.0 for x in online + demo)
+
+
+def test_an_evaluation_is_abandoned_between_episodes_when_asked_to_stop():
+    from latentnn.envs import make_env
+    from latentnn.train import evaluate
+    from tests.helpers import make_agent
+
+    cfg = debug_config()
+    env, agent = make_env("fake", image_size=32, seed=0), make_agent(cfg)
+    asked = []
+
+    def should_stop() -> bool:
+        asked.append(1)
+        return len(asked) > 3  # stop before the 4th of 100 episodes
+
+    done = []
+    assert evaluate(env, agent, 100, 0, progress=done.append, should_stop=should_stop) is None
+    assert done == [1, 2, 3]  # three whole episodes ran, then nothing was recorded
+    full = evaluate(env, agent, 3, 0, should_stop=lambda: False)
+    assert full is not None and 0.0 <= full["eval/success_rate"] <= 1.0

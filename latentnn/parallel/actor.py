@@ -160,7 +160,10 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
                     seed,
                     video,
                     lambda done: send(("eval_episode", done)),
+                    ch.stop.is_set,
                 )
+                if metrics is None:  # stopped during the evaluation
+                    break
                 metrics["eval/policy_version"] = float(version)
                 num_evals += 1
                 send(("eval", metrics))
