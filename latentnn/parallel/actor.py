@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import queue
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -102,6 +103,11 @@ def actor_main(spec: ActorSpec, ch: Channels) -> None:
         _act(spec, ch, send)
     except Exception:  # noqa: BLE001 - hand any failure to the learner, which reports it
         send(("error", traceback.format_exc()))
+        # stay until the learner has read it and set stop (or is gone: the watchdog):
+        # exiting now could drop the message still in the queue's feeder thread
+        while not ch.stop.wait(timeout=PUT_TIMEOUT_S):
+            pass
+        sys.exit(1)
 
 
 def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:

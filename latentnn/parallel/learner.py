@@ -51,6 +51,8 @@ class AsyncTrainer(Trainer):
     """``Trainer`` with acting moved to a process; built by ``run.build_trainer``
     (``env`` is None here: the actor builds its own)."""
 
+    _target_hit = False  # an eval reached train.stop_at_success (set per run)
+
     def run(self) -> dict[str, Any]:
         cfg, c = self.cfg, self.counters
         self._started = time.perf_counter() - c.elapsed
@@ -75,6 +77,11 @@ class AsyncTrainer(Trainer):
         spec = ActorSpec(cfg, str(self.run_dir), c.step, c.episode, c.num_evals, os.getpid())
         self._proc = ctx.Process(target=actor_main, args=(spec, self._ch), name="latentnn-actor")
         self._proc.start()
+        # the learner never puts: closing its copy of the write end makes a read from an
+        # actor that died half-way through a message fail (EOFError) instead of blocking
+        writer = getattr(self._ch.transitions, "_writer", None)
+        if writer is not None:
+            writer.close()
         try:
             with _StopFlag() as stop:
                 self._stop = stop
@@ -125,12 +132,21 @@ class AsyncTrainer(Trainer):
         """Take in up to ``DRAIN_MAX`` queued messages; if ``block``, wait up to
         ``WAIT_S`` for the first."""
         for i in range(DRAIN_MAX):
+            if self._target_hit:
+                return  # take in nothing after the eval that ends the run
             try:
                 msg = (
                     self._ch.transitions.get(timeout=WAIT_S)
                     if block and i == 0
                     else (self._ch.transitions.get_nowait())
                 )
+            except (EOFError, OSError):
+                if self._stop_requested():
+                    return
+                raise ActorFailed(
+                    f"the actor process ended in the middle of a message (exit code "
+                    f"{self._proc.exitcode})"
+                ) from None
             except queue.Empty:
                 dead = not self._proc.is_alive() and not self._actor_done
                 if dead and not self._stop_requested():  # else: stopped with the learner
@@ -139,8 +155,6 @@ class AsyncTrainer(Trainer):
                     ) from None
                 return
             self._handle(msg)
-            if self._target_hit:
-                return  # take in nothing after the eval that ends the run
 
     def _handle(self, msg: tuple) -> None:
         c, kind = self.counters, msg[0]
@@ -187,19 +201,21 @@ class AsyncTrainer(Trainer):
         ``train.eval_lead`` updates ahead, which the actor's next steps then use."""
         if self.updates_owed():
             return True
-        lead = self.cfg.train.eval_lead if self._actor_evaluating else 0
-        return self.agent.num_updates < self.update_target() + lead
+        target = self.update_target()
+        lead = self.cfg.train.eval_lead if self._actor_evaluating and target > 0 else 0
+        return self.agent.num_updates < target + lead
 
     def _set_allowed(self) -> None:
         """The env step the actor may reach: unlimited without ``max_lag``, during a
         model phase (unless paused) and otherwise as far as keeps the lag within
         ``max_lag`` updates."""
         c, t_cfg = self.counters, self.cfg.train
-        if self._in_model_phase:
+        if self.model_stage is not None and c.last_model_step < 0:
             # the first phase (demos only) has no earlier model to act beside: it runs
             # before acting starts, as in the sync loop
-            first = c.last_model_step < 0
-            allowed = c.step if t_cfg.pause_for_model or first else NO_LIMIT
+            allowed = c.step
+        elif self._in_model_phase:
+            allowed = c.step if t_cfg.pause_for_model else NO_LIMIT
         elif t_cfg.max_lag == 0:
             allowed = NO_LIMIT
         else:
@@ -211,13 +227,23 @@ class AsyncTrainer(Trainer):
         self._ch.allowed_step.value = allowed
 
     def _fit_model(self) -> None:
+        c = self.counters
+        before = c.last_model_step
         self._in_model_phase = True
         self._set_allowed()
         try:
             super()._fit_model()
         finally:
             self._in_model_phase = False
-            self._set_allowed()
+        if c.last_model_step != before:
+            # a finished phase: count model_every from its end, or a phase during which
+            # the actor acted model_every steps would start the next one at once
+            c.last_model_step = c.step
+        self._set_allowed()
+
+    def _stop_requested(self) -> bool:
+        # also ends a model phase once an eval reached train.stop_at_success
+        return super()._stop_requested() or self._target_hit
 
     def _during_model_phase(self) -> None:
         self._drain(block=False)
