@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -43,3 +46,22 @@ def make_runtime(cfg: TrainConfig) -> Runtime:
     # bf16 on a CPU without native support is emulated and slower than fp32
     fast = cfg.fast_cpu and cpu_supports_bf16()
     return Runtime(torch.device("cpu"), torch.bfloat16 if fast else None, fast)
+
+
+def watch_parent(
+    parent_pid: int, on_orphan: Callable[[], None], grace_s: float, poll_s: float = 1.0
+):
+    """A daemon thread that calls ``on_orphan()`` once the parent process ``parent_pid`` is
+    gone (kill -9 included), then ends this process ``grace_s`` seconds later: a child
+    (sweep worker, async actor) never outlives the process that would read its results."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        on_orphan()
+        time.sleep(grace_s)
+        os._exit(3)
+
+    thread = threading.Thread(target=watch, name="parent-watchdog", daemon=True)
+    thread.start()
+    return thread

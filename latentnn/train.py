@@ -288,7 +288,6 @@ class Trainer:
 
     def _fit_model(self) -> None:
         c = self.counters
-        start_step = c.step
         self.logger.message(
             f"step {c.step}: training the latent model on {len(self.buffer)} transitions"
         )
@@ -318,7 +317,9 @@ class Trainer:
         finally:
             bar.close()
         if reason != "interrupted":  # an interrupted phase is redone on --resume
-            c.last_model_step = start_step
+            # counted from the phase's end: in async mode the actor acts during a phase,
+            # and a phase that spans model_every steps must not start the next at once
+            c.last_model_step = c.step
         self.logger.log(metrics, c.step)
         self.logger.message(
             f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "

@@ -104,18 +104,11 @@ def init_worker(threads: int, parent_pid: int, poll_s: float = 1.0) -> None:
     watchdog sends the worker SIGTERM when its parent is gone (a run then checkpoints and
     stops, as on Ctrl-C) and ends the process ``ORPHAN_GRACE_S`` seconds later."""
     import signal
-    import threading
+
+    from latentnn.runtime import watch_parent
 
     set_thread_env(threads)
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(poll_s)
-        os.kill(os.getpid(), signal.SIGTERM)
-        time.sleep(ORPHAN_GRACE_S)
-        os._exit(3)
-
-    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+    watch_parent(parent_pid, lambda: os.kill(os.getpid(), signal.SIGTERM), ORPHAN_GRACE_S, poll_s)
 
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:

@@ -20,11 +20,9 @@ Messages (tuples, first item the kind):
 
 from __future__ import annotations
 
-import os
 import queue
 import signal
 import sys
-import threading
 import time
 import traceback
 from dataclasses import dataclass, replace
@@ -34,6 +32,7 @@ import numpy as np
 import torch
 
 from latentnn.config import Config
+from latentnn.runtime import watch_parent
 
 PUT_TIMEOUT_S = 0.5
 WAIT_POLL_S = 0.002
@@ -62,16 +61,6 @@ class Channels:
     board: object  # WeightBoard
 
 
-def _watch_parent(parent_pid: int, stop, poll_s: float = 0.5) -> None:
-    """End the actor when the learner is gone (kill -9 included) and nobody will set
-    ``stop``."""
-    while os.getppid() == parent_pid:
-        time.sleep(poll_s)
-    stop.set()
-    time.sleep(5.0)
-    os._exit(3)
-
-
 class _Sender:
     def __init__(self, ch: Channels) -> None:
         self.q, self.stop = ch.transitions, ch.stop
@@ -93,9 +82,8 @@ def actor_main(spec: ActorSpec, ch: Channels) -> None:
     # handles them and checkpoints; the actor just stops acting
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, lambda signum, frame: ch.stop.set())
-    threading.Thread(
-        target=_watch_parent, args=(spec.parent_pid, ch.stop), name="parent-watchdog", daemon=True
-    ).start()
+    # the learner gone (kill -9 included): nobody will set stop
+    watch_parent(spec.parent_pid, ch.stop.set, grace_s=5.0, poll_s=0.5)
     # at exit, do not wait to flush messages the learner will never read
     ch.transitions.cancel_join_thread()
     send = _Sender(ch)

@@ -102,8 +102,7 @@ class AsyncTrainer(Trainer):
 
     def _loop(self) -> None:
         c, t_cfg = self.counters, self.cfg.train
-        last_ckpt = c.step
-        next_log = (c.step // t_cfg.log_every + 1) * t_cfg.log_every
+        last_ckpt, last_log = c.step, c.step // t_cfg.log_every
         self._maybe_fit_model()
         while not self._stop_requested():
             self._drain(block=not self._may_update())
@@ -122,9 +121,9 @@ class AsyncTrainer(Trainer):
                 self.checkpoint()
                 last_ckpt = c.step
             self._episode_ended = False
-            if c.step >= next_log:
+            if c.step // t_cfg.log_every > last_log:  # crossed a multiple of log_every
                 self._flush()
-                next_log = (c.step // t_cfg.log_every + 1) * t_cfg.log_every
+                last_log = c.step // t_cfg.log_every
             self.logger.progress(c.step, ep=str(c.episode), success=f"{c.last_success_rate:.2f}")
 
     # ---- messages from the actor ------------------------------------------------
@@ -227,19 +226,13 @@ class AsyncTrainer(Trainer):
         self._ch.allowed_step.value = allowed
 
     def _fit_model(self) -> None:
-        c = self.counters
-        before = c.last_model_step
         self._in_model_phase = True
         self._set_allowed()
         try:
             super()._fit_model()
         finally:
             self._in_model_phase = False
-        if c.last_model_step != before:
-            # a finished phase: count model_every from its end, or a phase during which
-            # the actor acted model_every steps would start the next one at once
-            c.last_model_step = c.step
-        self._set_allowed()
+            self._set_allowed()
 
     def _stop_requested(self) -> bool:
         # also ends a model phase once an eval reached train.stop_at_success
