@@ -47,9 +47,10 @@ def _overrides(args: argparse.Namespace) -> dict[str, str]:
 
 def cmd_collect(args: argparse.Namespace) -> int:
     from latentnn.demos.collect import collect_demos
-    from latentnn.demos.io import save_demos
+    from latentnn.demos.io import check_writable, save_demos
     from latentnn.envs import make_env
 
+    check_writable(args.out, args.overwrite)  # before any work: a refusal costs nothing
     episodes, stats = collect_demos(
         args.task, args.num_demos, image_size=args.image_size, seed=args.seed, progress=True
     )
@@ -245,6 +246,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_robot_server(args: argparse.Namespace) -> int:
+    from latentnn.robot.sim_server import run_sim_server
+
+    return run_sim_server(args)
+
+
+def cmd_ros_bridge(args: argparse.Namespace) -> int:
+    from latentnn.robot.ros_bridge import run_ros_bridge
+
+    return run_ros_bridge(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="latentnn",
@@ -258,7 +271,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser(
+        "teleop",
+        help="record tele-operated demonstrations (keyboard or phone over UDP) to HDF5",
+        description="Drive a task at a fixed control rate from this terminal's keyboard or "
+        "a phone app's 6-DoF pose stream (JSON over UDP); keep the episodes that reach "
+        "success and write them like `latentnn collect` does.",
+    )
+    from latentnn.demos import teleop
+
+    teleop.add_arguments(p)
+    p.set_defaults(func=teleop.run_from_args)
+
+    p = sub.add_parser(
+        "robot-server",
+        help="serve the robot protocol from a simulated Panda (tests, dry runs)",
+        description="A robosuite task behind the robot protocol, with the server-side "
+        "safety limits and injectable faults. Train against it with --task robot "
+        "--robot.address tcp://127.0.0.1:PORT --robot.sim-task TASK.",
+    )
+    p.add_argument(
+        "--sim",
+        required=True,
+        choices=["lift", "door", "stack", "move_can", "point"],
+        help="a robosuite task, or point: a kinematic end effector (no MuJoCo)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    from latentnn.robot.sim_server import add_fault_arguments, add_server_arguments
+
+    add_server_arguments(p)
+    add_fault_arguments(p)
+    p.set_defaults(func=cmd_robot_server)
+
+    p = sub.add_parser(
+        "ros-bridge",
+        help="serve the robot protocol from a Franka Panda under ROS 1 (franka_ros)",
+        description="The robot protocol's server (same safety limits, deadlines and "
+        "watchdog as robot-server) driving franka_ros' Cartesian impedance controller; "
+        "see latentnn/robot/ros_bridge.py for what to install and run. Train against it "
+        "with --task robot --robot.address tcp://127.0.0.1:PORT --robot.success PRESET.",
+    )
+    from latentnn.robot.ros_bridge import add_ros_arguments
+
+    add_server_arguments(p)
+    add_fault_arguments(p)
+    add_ros_arguments(p)
+    p.set_defaults(func=cmd_ros_bridge)
 
     p = sub.add_parser("train", help="train an agent (resumable)")
     p.add_argument("--preset", default="cpu", choices=list(PRESETS))

@@ -31,7 +31,7 @@ DEMO_FRACTION = {
 class EnvConfig:
     task: str = "lift"
     """Task name: lift, door, stack, move_can, pointmaze (U-maze), pointmaze_medium,
-    pointmaze_large or fake."""
+    pointmaze_large, fake, or robot (a robot server: see the robot section)."""
     image_size: int = 128
     """Rendered image side in pixels (observation is uint8 [6, S, S])."""
     crop_size: int = 112
@@ -44,6 +44,44 @@ class EnvConfig:
     """Reward on every other step."""
     fast_render: bool = True
     """Turn shadows and reflections off (robosuite); ~40% faster rendering on CPU."""
+
+
+@dataclass
+class RobotConfig:
+    """Task ``robot``: a robot server reached over the network (``latentnn.robot``)."""
+
+    address: str = "tcp://127.0.0.1:5555"
+    """The robot server (``latentnn robot-server`` or ``latentnn ros-bridge``)."""
+    sim_task: str = ""
+    """The robosuite task the server simulates (its ``--sim``); empty for a real robot."""
+    box: str = ""
+    """Workspace box 'x0,y0,z0,x1,y1,z1' for the end effector, metres, base frame;
+    empty = the simulator's (safety.SIM_LIMITS) or the real default (x 0.3..0.8,
+    y -0.5..0.5, z 0..0.5). The server must use the same (the config hash)."""
+    max_step_m: float = 0.0
+    """Largest position change per step and axis, m; 0 = 0.05."""
+    max_step_rad: float = 0.0
+    """Largest orientation change per step, rad; 0 = 0.9 (sim) or pi/10 (real)."""
+    pos_gain: float = 0.05
+    """Metres of end-effector motion per action unit and axis (the simulator's 0.05)."""
+    rot_gain: float = 0.0
+    """Radians per action unit and rotation axis; 0 = 0.5 (sim, as robosuite) or 0.1 (real)."""
+    ttl_s: float = 1.0
+    """A move is valid this long; the server holds the pose when no newer one arrives."""
+    timeout_s: float = 2.0
+    """Deadline of a reply to a move or state request, s (above the arm's step time)."""
+    reset_timeout_s: float = 30.0
+    """Deadline of a reset (a real arm drives home), s."""
+    connect_timeout_s: float = 10.0
+    """Total time to open a session (hello, with backoff), s."""
+    recover_timeout_s: float = 10.0
+    """Time to recover from a fault (reconnect, recover, roll back) before the episode
+    ends as truncated, s."""
+    success: str = "server"
+    """'server' (the simulator's success check) or a pixel detector preset
+    (latentnn.robot.detectors: blue_patch, red_block)."""
+    stiffness: str = ""
+    """'N/m,Nm/rad' Cartesian stiffness sent on connect; empty = keep the server's."""
 
 
 @dataclass
@@ -257,6 +295,7 @@ class TrainConfig:
 @dataclass
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     latent: LatentConfig = field(default_factory=LatentConfig)
@@ -397,7 +436,8 @@ def resolve(cfg: Config) -> Config:
     if t.method not in METHODS:
         raise LatentnnError(f"unknown method {t.method!r}: choose one of {', '.join(METHODS)}")
     if e.max_steps <= 0:
-        e.max_steps = default_max_steps(e.task)
+        sim = cfg.robot.sim_task if e.task == "robot" else ""
+        e.max_steps = default_max_steps(sim if sim in TASKS else e.task)
     if r.demo_fraction < 0:
         r.demo_fraction = DEMO_FRACTION.get(e.task, 0.15)
     # The ablation ladder: rad -> +IS (p_d) -> +VC (value clipping) -> +exploration.

@@ -39,6 +39,12 @@ RESUMABLE_KEYS = {
     "train.pause_for_model",
     "train.stop_at_success",
     "train.eval_lead",
+    # where and how patiently the robot server is reached, not what it does
+    "robot.address",
+    "robot.timeout_s",
+    "robot.reset_timeout_s",
+    "robot.connect_timeout_s",
+    "robot.recover_timeout_s",
     "preset",
 }
 
@@ -50,6 +56,8 @@ def make_task_env(cfg: Config, seed: int):
     kwargs: dict[str, Any] = {}
     if e.task in ROBOSUITE_TASKS:
         kwargs = {"shadows": not e.fast_render, "reflections": not e.fast_render}
+    elif e.task == "robot":
+        kwargs = {"robot": cfg.robot}
     return make_env(
         e.task,
         image_size=e.image_size,

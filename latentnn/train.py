@@ -198,6 +198,7 @@ class Trainer:
                 ep_return, ep_len, obs = ep_return + reward, ep_len + 1, next_obs
                 t1 = time.perf_counter()
                 self._acc["time/env_ms"].append(1000 * (t1 - t0))
+                self._record_env_metrics(info)
                 if self.updates_owed():
                     self._acc["time/policy_lag"].append(0.0)
                     while self.updates_owed():
@@ -260,6 +261,11 @@ class Trainer:
         )
         for k, v in self.agent.update(batch, self.counters.step).items():
             self._acc[k if "/" in k else f"train/{k}"].append(v)
+
+    def _record_env_metrics(self, info: dict) -> None:
+        """Per-step figures an env reports in ``info["metrics"]`` (e.g. ``robot/`` keys)."""
+        for k, v in (info.get("metrics") or {}).items():
+            self._acc[k].append(float(v))
 
     def _end_episode(self, ep_return: float, ep_len: int, info: dict) -> None:
         self.counters.episode += 1

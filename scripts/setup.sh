@@ -34,4 +34,48 @@ if ! .venv/bin/python -c "import latentnn, torch, robosuite, gymnasium_robotics,
   .venv/bin/python -m pip install -q -c constraints.txt -e ".[sim,dev]"
   touch .venv/.installed
 fi
+
+# ---- ROS 1 for `latentnn ros-bridge` and tests/test_ros_bridge.py ----------------------
+# Debian's ROS 1 Python packages live in /usr/lib/python3/dist-packages, for the system
+# python3. The venv sees them through .venv/ros-python, a folder of links to only the ROS
+# modules, which a .pth file appends to the venv's sys.path (after its own packages, so
+# the venv's numpy, yaml, ... still win). Not the whole dist-packages folder: pip in the
+# venv would then count every Debian package there (PyYAML, pyparsing, six, ...) as
+# installed and skip it, so .venv would silently depend on apt, and a module missing
+# from the venv would be imported from Debian instead of failing. The links carry no
+# .egg-info, so pip does not see them at all. A lab with franka_ros sources its catkin
+# workspace (PYTHONPATH), which adds franka_msgs etc. the usual way.
+ROS_DEBS=(ros-core python3-rospy python3-geometry-msgs python3-sensor-msgs python3-std-msgs)
+ROS_MODULES=(rospy rosgraph roslib rospkg catkin catkin_pkg genpy genmsg roscpp rosgraph_msgs
+             std_msgs geometry_msgs sensor_msgs)
+ROS_DIST=/usr/lib/python3/dist-packages
+missing=()
+for p in "${ROS_DEBS[@]}"; do
+  dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  if [ "$(id -u)" = 0 ]; then
+    echo "setup: installing ${missing[*]} (ROS 1 for latentnn ros-bridge)"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+  else
+    echo "setup: not root, cannot install ${missing[*]}; run: sudo apt-get install ${missing[*]}" >&2
+    echo "setup: continuing; latentnn ros-bridge and the ros tests need them" >&2
+  fi
+fi
+if [ -d "$ROS_DIST/rospy" ]; then
+  mkdir -p .venv/ros-python
+  for m in "${ROS_MODULES[@]}"; do
+    if [ -e "$ROS_DIST/$m" ]; then ln -sfn "$ROS_DIST/$m" ".venv/ros-python/$m"; fi
+  done
+  # optional for rosgraph (finds this host's addresses when ROS_IP is unset); a compiled
+  # module, so it only loads when the venv's python has the system python's version
+  for so in "$ROS_DIST"/netifaces.cpython-*.so; do
+    if [ -e "$so" ]; then ln -sfn "$so" ".venv/ros-python/$(basename "$so")"; fi
+  done
+  site=$(.venv/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+  echo "$(pwd)/.venv/ros-python" > "$site/latentnn_ros.pth"
+  .venv/bin/python -c "import rospy, geometry_msgs.msg, sensor_msgs.msg, std_msgs.msg" \
+    || echo "setup: the venv cannot import rospy from $ROS_DIST; latentnn ros-bridge will fail" >&2
+fi
 echo "setup: ready ($(.venv/bin/python -c 'import torch; print("torch", torch.__version__)'))"

@@ -48,6 +48,18 @@ ROBOSUITE_NAMES = {"lift": "Lift", "door": "Door", "stack": "Stack", "move_can":
 _IMAGE_COMPRESSION = {"compression": "gzip", "compression_opts": 4}
 
 
+def check_writable(path: str | os.PathLike, overwrite: bool) -> None:
+    """Refuse an existing ``path`` unless ``overwrite``; call it before collecting, so
+    a refusal costs no work and leaves the file untouched (``save_demos`` replaces)."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise LatentnnError(f"{path} is a folder: pass a demo file path to --out")
+    if os.path.lexists(path) and not overwrite:
+        raise LatentnnError(
+            f"{path} already exists: pass --overwrite to replace it, or choose another --out"
+        )
+
+
 def save_demos(
     path: str | os.PathLike,
     episodes: list[Episode],

@@ -24,6 +24,10 @@ TASKS: dict[str, tuple[str, str, int]] = {
     "pointmaze_medium": ("latentnn.envs.pointmaze", "PointMazeMediumEnv", 72),
     "pointmaze_large": ("latentnn.envs.pointmaze", "PointMazeLargeEnv", 122),
     "fake": ("latentnn.envs.fake", "FakeImageEnv", 20),
+    # a robot server over the network (latentnn.robot); the paper's real-robot episodes
+    # are at most 30 steps (a simulated server's task keeps its own length: set
+    # env.max_steps)
+    "robot": ("latentnn.robot.env", "RobotEnv", 30),
 }
 
 

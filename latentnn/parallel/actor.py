@@ -10,7 +10,8 @@ event and the parent, so the actor never hangs: it ends when the learner sets
 
 Messages (tuples, first item the kind):
   ("reset", obs)                                    first frame of an episode
-  ("step", action, reward, next_obs, terminated, truncated, success, version, env_ms)
+  ("step", action, reward, next_obs, terminated, truncated, success, version, env_ms,
+   metrics)                                         metrics: the env's info["metrics"] or None
   ("eval_start",)                                   an evaluation begins
   ("eval_episode", episodes_done)                   during an evaluation (progress)
   ("eval", metrics)                                 after ``train.eval_every`` episodes
@@ -135,7 +136,20 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
         step += 1
         done = term or trunc
         success = float(info["success"])
-        if not send(("step", action, reward, next_obs, term, trunc, success, acted_by, env_ms)):
+        metrics = info.get("metrics") or None
+        step_msg = (
+            "step",
+            action,
+            reward,
+            next_obs,
+            term,
+            trunc,
+            success,
+            acted_by,
+            env_ms,
+            metrics,
+        )
+        if not send(step_msg):
             break
         obs = next_obs
         if done:

@@ -158,7 +158,7 @@ class AsyncTrainer(Trainer):
     def _handle(self, msg: tuple) -> None:
         c, kind = self.counters, msg[0]
         if kind == "step":
-            action, reward, next_obs, term, trunc, success, version, env_ms = msg[1:]
+            action, reward, next_obs, term, trunc, success, version, env_ms, metrics = msg[1:]
             self.buffer.add(action, reward, next_obs, term, version)
             c.step += 1
             if self._in_model_phase:
@@ -166,6 +166,7 @@ class AsyncTrainer(Trainer):
             if version >= 0:
                 self._acc["time/policy_lag"].append(float(self.agent.num_updates - version))
             self._acc["time/env_ms"].append(env_ms)
+            self._record_env_metrics({"metrics": metrics})
             self._ep_return += reward
             self._ep_len += 1
             if term or trunc:

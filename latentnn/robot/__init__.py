@@ -1,0 +1,1 @@
+"""The real-robot path: wire protocol, client, servers and pixel success detectors."""

@@ -1,0 +1,152 @@
+"""Training against a robot server: robot/ metrics logged in both loop modes, and a
+killed training run that resumes while the server notices and holds the arm."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from latentnn.checkpoint import find_checkpoint, load_state
+from latentnn.cli import main
+
+from .test_robot import serving
+
+
+def robot_train_args(address: str, run_dir, *extra: str) -> list[str]:
+    return [
+        "train",
+        "--preset",
+        "debug",
+        "--task",
+        "robot",
+        "--method",
+        "rad",
+        "--run-dir",
+        str(run_dir),
+        "--no-progress",
+        "--robot.address",
+        address,
+        "--robot.sim-task",
+        "point",
+        "--env.max-steps",
+        "20",
+        "--train.eval-every",
+        "3",
+        "--train.num-eval-episodes",
+        "1",
+        "--train.log-every",
+        "20",
+        *extra,
+    ]
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_train_against_a_robot_server_logs_robot_metrics(tmp_path, mode):
+    with serving(session_timeout_s=2.0) as server:
+        rc = main(
+            robot_train_args(
+                server.address, tmp_path / "run", "--steps", "80", "--train.mode", mode
+            )
+        )
+        moves = server.stats["moves"]
+    assert rc == 0
+    state = load_state(find_checkpoint(tmp_path / "run"))
+    assert state["counters"]["step"] == 80
+    rows = list(csv.DictReader(open(tmp_path / "run" / "robot.csv")))
+    latency = [float(r["robot/latency_ms"]) for r in rows if r.get("robot/latency_ms")]
+    ok = [float(r["robot/status_ok"]) for r in rows if r.get("robot/status_ok")]
+    assert latency and all(v > 0 for v in latency)
+    assert ok and all(0.0 <= v <= 1.0 for v in ok)
+    assert moves >= 80  # training steps, plus the evaluation episodes
+
+
+class LineReader:
+    """Collects a subprocess's output lines in a thread, so waits can be bounded."""
+
+    def __init__(self, proc) -> None:
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, args=(proc.stdout,), daemon=True).start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.rstrip())
+
+    def wait_for(self, pattern: str, timeout_s: float) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for line in list(self.lines):
+                if pattern in line:
+                    return line
+            time.sleep(0.05)
+        raise AssertionError(f"no {pattern!r} within {timeout_s} s; got {self.lines[-5:]}")
+
+
+def test_kill9_of_the_training_client_server_holds_and_run_resumes(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "latentnn.cli",
+            "robot-server",
+            "--sim",
+            "point",
+            "--port",
+            "0",
+            "--image-size",
+            "32",
+            "--session-timeout-s",
+            "1.0",
+            "--duration-s",
+            "120",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
+    try:
+        out = LineReader(server)
+        line = out.wait_for("listening on", 30)
+        address = line.split("listening on ")[1].split()[0]
+        run = tmp_path / "run"
+        args = [
+            sys.executable,
+            "-m",
+            "latentnn.cli",
+            *robot_train_args(address, run, "--steps", "200", "--train.checkpoint-every", "40"),
+        ]
+        train = subprocess.Popen(
+            args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, text=True
+        )
+        # wait for a checkpoint past step 40, then kill -9 mid-run
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            ckpt = find_checkpoint(run) if run.exists() else None
+            if ckpt is not None and load_state(ckpt)["counters"]["step"] >= 40:
+                break
+            time.sleep(0.2)
+        else:
+            train.kill()
+            raise AssertionError(f"no checkpoint: {train.stderr.read() if train.poll() else ''}")
+        train.send_signal(signal.SIGKILL)
+        train.wait(10)
+        # the server notices the silent client within its session timeout and holds
+        out.wait_for("session released, arm holds", 10)
+        resumed = subprocess.run(
+            [*args, "--resume"], capture_output=True, text=True, env=env, timeout=120
+        )
+        assert resumed.returncode == 0, resumed.stderr[-2000:]
+        assert load_state(find_checkpoint(run))["counters"]["step"] == 200
+        assert Path(run, "train.csv").exists()
+    finally:
+        server.kill()
+        server.wait(10)
