@@ -246,6 +246,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_detect(args: argparse.Namespace) -> int:
+    from latentnn.robot.detectors import calibrate, preset
+
+    overrides = {} if args.threshold is None else {"threshold": args.threshold}
+    cfg = preset(args.preset, **overrides)
+    for path, fraction, success in calibrate(args.images, cfg):
+        verdict = "success" if success else "no"
+        print(f"{path}: fraction {fraction:.3f} -> {verdict} (threshold {cfg.threshold})")
+    return 0
+
+
 def cmd_robot_server(args: argparse.Namespace) -> int:
     from latentnn.robot.sim_server import run_sim_server
 
@@ -320,6 +331,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_fault_arguments(p)
     add_ros_arguments(p)
     p.set_defaults(func=cmd_ros_bridge)
+
+    p = sub.add_parser(
+        "detect",
+        help="a pixel success detector's colour fraction on saved frames (calibration)",
+        description="Print a detector preset's colour fraction and verdict for each image "
+        "(two cameras side by side, as `teleop --preview` writes them, or one camera). Run it "
+        "on success and on failure frames and set the threshold between their fractions.",
+    )
+    p.add_argument("images", nargs="+")
+    p.add_argument("--preset", required=True, help="blue_patch or red_block")
+    p.add_argument("--threshold", type=float, help="override the preset's threshold")
+    p.set_defaults(func=cmd_detect)
 
     p = sub.add_parser("train", help="train an agent (resumable)")
     p.add_argument("--preset", default="cpu", choices=list(PRESETS))

@@ -348,3 +348,77 @@ def test_robot_env_success_from_a_pixel_detector_or_a_clear_error():
         env.close()
     with pytest.raises(LatentnnError, match="unknown robot.success"):
         RobotEnv(SIZE, robot=RobotConfig(success="green_thing"))
+
+
+def test_teleop_records_demos_from_a_robot_server(tmp_path):
+    """Tele-operation of task robot: a pose-tracking source drives the point arm through
+    the server; only successful episodes are written, and they load back."""
+    from latentnn.demos.io import load_demos
+    from latentnn.demos.teleop import TeleopConfig, teleop
+    from latentnn.demos.teleop_input import Reading
+
+    class TowardGoal:
+        def __init__(self, env, episodes):
+            self.env, self.left, self.closed = env, episodes, False
+
+        def read(self, timeout):
+            state = self.env._state
+            if state.get("success"):
+                self.left -= 1
+            if self.left < 0:
+                return Reading(None, quit=True)
+            a = np.zeros(7, np.float32)
+            a[:3] = np.clip((GOAL - state["pose"][:3]) / 0.05, -1, 1)
+            return Reading(a)
+
+        def close(self):
+            self.closed = True
+
+    with serving() as server:
+        cfg = TeleopConfig(
+            task="robot",
+            out=str(tmp_path / "demos.hdf5"),
+            num_demos=2,
+            image_size=SIZE,
+            rate_hz=200.0,
+            max_steps=30,
+            robot=robot_cfg(server),
+        )
+        env = RobotEnv(SIZE, max_steps=30, robot=cfg.robot)
+        env.reset(seed=0)
+        stats = teleop(cfg, env=env, source=TowardGoal(env, 2), log=lambda s: None)
+    assert stats["successes"] == 2
+    demos, meta = load_demos(tmp_path / "demos.hdf5", task="robot", image_size=SIZE)
+    assert len(demos) == 2 and meta["num_demos"] == 2
+    assert all(d.obs.shape[1:] == (6, SIZE, SIZE) and 0 < len(d.obs) - 1 <= 30 for d in demos)
+
+
+def test_detect_cli_reports_fractions_of_saved_frames(tmp_path, capsys):
+    import imageio.v3 as iio
+
+    from latentnn.cli import main
+
+    blue = np.zeros((32, 64, 3), np.uint8)
+    blue[:16, 32:] = (20, 40, 230)  # half of the wrist camera (right half of the pair)
+    iio.imwrite(tmp_path / "blue.png", blue)
+    iio.imwrite(tmp_path / "dark.png", np.zeros((32, 64, 3), np.uint8))
+    assert (
+        main(
+            [
+                "detect",
+                "--preset",
+                "blue_patch",
+                str(tmp_path / "blue.png"),
+                str(tmp_path / "dark.png"),
+            ]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out.splitlines()
+    assert "fraction 0.500 -> success" in out[0] and "fraction 0.000 -> no" in out[1]
+    assert (
+        main(["detect", "--preset", "blue_patch", "--threshold", "0.6", str(tmp_path / "blue.png")])
+        == 0
+    )
+    assert "-> no (threshold 0.6)" in capsys.readouterr().out
+    assert main(["detect", "--preset", "blue_patch", str(tmp_path / "missing.png")]) == 2

@@ -13,6 +13,7 @@ the demos recorded so far and writes them.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 from collections.abc import Callable
@@ -21,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from latentnn.config import RobotConfig
 from latentnn.demos.collect import rollout
 from latentnn.demos.episode import Episode
 from latentnn.demos.io import check_writable, save_demos
@@ -65,6 +67,8 @@ class TeleopConfig:
     keyboard: KeyboardConfig = field(default_factory=KeyboardConfig)
     """Keyboard input settings."""
     udp: UdpConfig = field(default_factory=UdpConfig)
+    robot: RobotConfig | None = None
+    """Task ``robot``: the server and its settings (the ``--robot.*`` flags, as for train)."""
     """UDP pose-stream input settings."""
 
     def validate(self) -> TeleopConfig:
@@ -224,7 +228,11 @@ def teleop(
         if env is None:
             from latentnn.envs import make_env
 
-            env = make_env(cfg.task, image_size=cfg.image_size, seed=cfg.seed, **env_kwargs)
+            # the robot task's connection settings are not part of the demo file
+            robot = {"robot": cfg.robot} if cfg.task == "robot" and cfg.robot else {}
+            env = make_env(
+                cfg.task, image_size=cfg.image_size, seed=cfg.seed, **env_kwargs, **robot
+            )
         if env.task != cfg.task or env.image_size != cfg.image_size:
             raise LatentnnError(
                 f"teleop env is {env.task} at {env.image_size} px, config says "
@@ -289,6 +297,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--stale-after", type=float, default=d.udp.stale_after_s, help="s without a datagram"
     )
+    for f in dataclasses.fields(RobotConfig):
+        default = getattr(RobotConfig(), f.name)
+        p.add_argument(
+            f"--robot.{f.name.replace('_', '-')}",
+            dest=f"robot_{f.name}",
+            type=type(default),
+            default=default,
+            help="task robot: see `latentnn train --help`",
+        )
 
 
 def run_from_args(args: argparse.Namespace) -> int:
@@ -310,6 +327,9 @@ def run_from_args(args: argparse.Namespace) -> int:
             metres_per_unit=args.metres_per_unit,
             radians_per_unit=args.radians_per_unit,
             stale_after_s=args.stale_after,
+        ),
+        robot=RobotConfig(
+            **{f.name: getattr(args, f"robot_{f.name}") for f in dataclasses.fields(RobotConfig)}
         ),
     )
     stats = teleop(cfg)

@@ -14,6 +14,7 @@ above its high end wraps through 0, so red can be ``340 .. 20``.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,3 +181,29 @@ class PixelSuccessDetector:
 
     def __call__(self, image: np.ndarray) -> tuple[bool, float]:
         return detect(image, self.cfg)
+
+
+def load_frames(path: str) -> np.ndarray:
+    """A PNG/JPEG as the detector's input: two cameras side by side (``teleop --preview``,
+    ``env.render()``: uint8 [H, 2H, 3]) become an observation uint8 [6, H, H]; any other
+    image stays one uint8 [H, W, 3] camera."""
+    import imageio.v3 as iio
+
+    try:
+        img = np.asarray(iio.imread(path))
+    except (OSError, ValueError) as exc:
+        raise LatentnnError(f"cannot read image {path}: {exc}") from exc
+    img = img[..., :3] if img.ndim == 3 else np.repeat(img[..., None], 3, axis=2)
+    h, w = img.shape[:2]
+    if w == 2 * h:
+        return np.concatenate([img[:, :h], img[:, h:]], axis=2).transpose(2, 0, 1).copy()
+    return img.astype(np.uint8)
+
+
+def calibrate(paths: list[str], cfg: DetectorConfig) -> Iterator[tuple[str, float, bool]]:
+    """Yields (path, fraction, success) per image: to place a threshold between the
+    fractions of success frames and of failure frames."""
+    cfg.validate()
+    for p in paths:
+        success, fraction = detect(load_frames(p), cfg)
+        yield p, fraction, success

@@ -80,6 +80,9 @@ from latentnn.robot.ros_convert import parse_pose
 def add_ros_arguments(p: argparse.ArgumentParser) -> None:
     """The ROS side of ``latentnn ros-bridge`` (defaults: RosBridgeConfig's fields)."""
     d = RosBridgeConfig(camera_topics=("", ""))
+    # a real gripper takes ~1 s to open or close: a policy flipping its sign every step
+    # would otherwise queue a grasp/move action per step
+    p.set_defaults(gripper_debounce_s=1.0)
     p.add_argument(
         "--camera-topics",
         required=True,
