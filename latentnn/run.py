@@ -79,7 +79,16 @@ def load_run_demos(cfg: Config, path: Path | None):
         return []
     from latentnn.demos.io import load_demos
 
-    episodes, _ = load_demos(Path(path), image_size=cfg.env.image_size, task=cfg.env.task)
+    task = cfg.env.task
+    if task == "robot" and cfg.robot.sim_task:
+        # a simulated robot renders as the in-process task does: its scripted demos fit
+        episodes, meta = load_demos(Path(path), image_size=cfg.env.image_size)
+        if meta["task"] not in ("robot", cfg.robot.sim_task):
+            raise LatentnnError(
+                f"{path} holds {meta['task']} demos, not robot or {cfg.robot.sim_task} ones"
+            )
+        return episodes
+    episodes, _ = load_demos(Path(path), image_size=cfg.env.image_size, task=task)
     return episodes
 
 

@@ -150,3 +150,15 @@ def test_kill9_of_the_training_client_server_holds_and_run_resumes(tmp_path):
     finally:
         server.kill()
         server.wait(10)
+
+
+def test_a_simulated_robot_run_takes_the_simulated_tasks_demos(fake_demos):
+    from latentnn.config import make_config
+    from latentnn.errors import LatentnnError
+    from latentnn.run import load_run_demos
+
+    cfg = make_config("debug", {"env.task": "robot", "robot.sim_task": "fake"})
+    assert len(load_run_demos(cfg, fake_demos)) == 5
+    cfg = make_config("debug", {"env.task": "robot", "robot.sim_task": "lift"})
+    with pytest.raises(LatentnnError, match="holds fake demos, not robot or lift"):
+        load_run_demos(cfg, fake_demos)
