@@ -5,20 +5,26 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 DEB_PKGS=(libegl1 libgl1-mesa-dri libosmesa6)
-missing=()
-for p in "${DEB_PKGS[@]}"; do
-  dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
-done
-if [ ${#missing[@]} -gt 0 ]; then
+# apt_install WHAT CONSEQUENCE PKG...: install the missing Debian packages when root,
+# else say which command to run and what fails until then.
+apt_install() {
+  local what=$1 consequence=$2 missing=() p
+  shift 2
+  for p in "$@"; do
+    dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
+  done
+  [ ${#missing[@]} -eq 0 ] && return 0
   if [ "$(id -u)" = 0 ]; then
-    echo "setup: installing ${missing[*]} (headless MuJoCo rendering)"
+    echo "setup: installing ${missing[*]} ($what)"
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
   else
     echo "setup: not root, cannot install ${missing[*]}; run: sudo apt-get install ${missing[*]}" >&2
-    echo "setup: continuing; rendering tasks (robosuite, pointmaze) will fail until then" >&2
+    echo "setup: continuing; $consequence" >&2
   fi
-fi
+}
+apt_install "headless MuJoCo rendering" \
+  "rendering tasks (robosuite, pointmaze) will fail until then" "${DEB_PKGS[@]}"
 
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
@@ -49,20 +55,8 @@ ROS_DEBS=(ros-core python3-rospy python3-geometry-msgs python3-sensor-msgs pytho
 ROS_MODULES=(rospy rosgraph roslib rospkg catkin catkin_pkg genpy genmsg roscpp rosgraph_msgs
              std_msgs geometry_msgs sensor_msgs)
 ROS_DIST=/usr/lib/python3/dist-packages
-missing=()
-for p in "${ROS_DEBS[@]}"; do
-  dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  if [ "$(id -u)" = 0 ]; then
-    echo "setup: installing ${missing[*]} (ROS 1 for latentnn ros-bridge)"
-    apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-  else
-    echo "setup: not root, cannot install ${missing[*]}; run: sudo apt-get install ${missing[*]}" >&2
-    echo "setup: continuing; latentnn ros-bridge and the ros tests need them" >&2
-  fi
-fi
+apt_install "ROS 1 for latentnn ros-bridge" \
+  "latentnn ros-bridge and the ros tests need them" "${ROS_DEBS[@]}"
 if [ -d "$ROS_DIST/rospy" ]; then
   mkdir -p .venv/ros-python
   for m in "${ROS_MODULES[@]}"; do

@@ -63,7 +63,6 @@ install them into the venv too (``pip install rospkg catkin_pkg``).
 from __future__ import annotations
 
 import argparse
-import sys
 
 from latentnn.errors import LatentnnError
 from latentnn.robot.ros_arm import (
@@ -157,8 +156,8 @@ def config_from(args: argparse.Namespace) -> RosBridgeConfig:
 
 
 def run_ros_bridge(args: argparse.Namespace) -> int:
-    from latentnn.robot.server import RobotServer, check_bind_address
-    from latentnn.robot.sim_server import faults_from, limits_from, serve_until_signal
+    from latentnn.robot.server import check_bind_address
+    from latentnn.robot.sim_server import limits_from, serve_arm
 
     address = check_bind_address(f"tcp://{args.host}:{args.port}", args.allow_remote)
     limits = limits_from(args, "")
@@ -166,24 +165,10 @@ def run_ros_bridge(args: argparse.Namespace) -> int:
     checked_home(cfg, limits)  # before any waiting
     rospy = import_rospy()
     wait_for_master(cfg.ros_timeout_s)
-    # our own SIGINT/SIGTERM handlers (serve_until_signal) stop the server; rospy's would not
+    # our own SIGINT/SIGTERM handlers (serve_arm) stop the server; rospy's would not
     rospy.init_node(args.node_name, disable_signals=True)
     try:
-        arm = RosArm(cfg, limits)
-        server = RobotServer(
-            arm,
-            limits,
-            address,
-            session_timeout_s=args.session_timeout_s,
-            gripper_debounce_s=args.gripper_debounce_s,
-            faults=faults_from(args),
-            log=lambda line: print(line, flush=True),
-        )
-        try:
-            serve_until_signal(server, args.duration_s)
-        finally:
-            arm.close()
+        serve_arm(RosArm(cfg, limits), limits, address, args, "ros-bridge")
     finally:
         rospy.signal_shutdown("latentnn ros-bridge stopped")
-    print(f"ros-bridge: stopped; {dict(server.stats)}", file=sys.stderr, flush=True)
     return 0

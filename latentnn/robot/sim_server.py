@@ -84,12 +84,26 @@ def limits_from(args: argparse.Namespace, sim_task: str):
     )
 
 
-def serve_until_signal(server: RobotServer, duration_s: float | None) -> None:
-    """Serve; SIGINT/SIGTERM stop it (the arm holds, the socket closes)."""
+def serve_arm(arm, limits, address: str, args: argparse.Namespace, name: str) -> None:
+    """Serve ``arm`` with the command line's session, gripper and fault settings until
+    SIGINT/SIGTERM (or ``--duration-s``); the arm holds and is closed at the end."""
+    server = RobotServer(
+        arm,
+        limits,
+        address,
+        session_timeout_s=args.session_timeout_s,
+        gripper_debounce_s=args.gripper_debounce_s,
+        faults=faults_from(args),
+        log=lambda line: print(line, flush=True),
+    )
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    server.serve(stop=stop, duration_s=duration_s)
+    try:
+        server.serve(stop=stop, duration_s=args.duration_s)
+    finally:
+        arm.close()
+    print(f"{name}: stopped; {dict(server.stats)}", file=sys.stderr, flush=True)
 
 
 def run_sim_server(args: argparse.Namespace) -> int:
@@ -103,18 +117,5 @@ def run_sim_server(args: argparse.Namespace) -> int:
         from latentnn.robot.sim_arm import SimArm
 
         arm = SimArm(args.sim, image_size=args.image_size, seed=args.seed)
-    server = RobotServer(
-        arm,
-        limits,
-        address,
-        session_timeout_s=args.session_timeout_s,
-        gripper_debounce_s=args.gripper_debounce_s,
-        faults=faults_from(args),
-        log=lambda line: print(line, flush=True),
-    )
-    try:
-        serve_until_signal(server, args.duration_s)
-    finally:
-        arm.close()
-    print(f"robot-server: stopped; {dict(server.stats)}", file=sys.stderr, flush=True)
+    serve_arm(arm, limits, address, args, "robot-server")
     return 0
