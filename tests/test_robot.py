@@ -39,14 +39,35 @@ class RecordingArm(PointArm):
         self.reflex_once = reflex_once
 
     def move(self, pose, gripper):
-        before = np.concatenate([self.pos, self.quat])
-        v = pose_violation(pose, before, self.limits)
+        v = pose_violation(pose, self.reference_pose(), self.limits)
         if v:
             self.violations.append(v)
         if self.reflex_once:
             self.reflex_once = False
             return "reflex"
         return super().move(pose, gripper)
+
+
+class LaggingArm(RecordingArm):
+    """An impedance-like arm: the measured pose only goes half way to the commanded one,
+    so a server that limited steps from the measured pose would be caught."""
+
+    def reset(self, seed):
+        super().reset(seed)
+        self.cmd = np.concatenate([self.pos, self.quat])
+
+    def reference_pose(self):
+        return self.cmd.copy()
+
+    def move(self, pose, gripper):
+        v = pose_violation(pose, self.cmd, self.limits)
+        if v:
+            self.violations.append(v)
+        self.received.append(np.array(pose))
+        self.cmd = np.array(pose, dtype=np.float64)
+        self.pos = self.pos + 0.5 * (self.cmd[:3] - self.pos)
+        self.quat = self.cmd[3:].copy()
+        return "ok"
 
 
 @contextmanager
@@ -275,8 +296,8 @@ def test_robot_env_moves_by_the_gain_and_reaches_the_goal():
 
 def test_robot_env_survives_faults_and_the_arm_only_sees_safe_poses(rng):
     """Random actions against drops, reflexes and restarts: never a pose outside the
-    limits at the arm, never a hang, every fault reported."""
-    arm = RecordingArm()
+    limits at the arm (one that lags its commands), never a hang, every fault reported."""
+    arm = LaggingArm()
     faults = FaultConfig(drop_rate=0.1, reflex_rate=0.05, restart_every=29, jitter_s=0.005, seed=1)
     with serving(arm, faults=faults, session_timeout_s=1.0) as server:
         env = RobotEnv(
@@ -422,3 +443,88 @@ def test_detect_cli_reports_fractions_of_saved_frames(tmp_path, capsys):
     )
     assert "-> no (threshold 0.6)" in capsys.readouterr().out
     assert main(["detect", "--preset", "blue_patch", str(tmp_path / "missing.png")]) == 2
+
+
+def test_badly_typed_requests_get_an_error_and_the_server_keeps_serving():
+    arm = RecordingArm()
+    with serving(arm) as server:
+        c = client_for(server)
+        c.connect()
+        pose = c.call("state")["pose"]
+        bad = [
+            ("move", {"pose": pose, "gripper": "x", "ttl_s": 1.0}),
+            ("move", {"pose": pose, "gripper": [1, 2], "ttl_s": 1.0}),
+            ("move", {"pose": [1, 2, 3], "ttl_s": 1.0}),
+            ("move", {"pose": "abcdefg", "ttl_s": 1.0}),
+            ("move", {"pose": np.full(7, np.nan), "ttl_s": 1.0}),
+            ("move", {"pose": pose, "ttl_s": float("inf")}),
+            ("reset", {"seed": "x"}),
+            ("reset", {"seed": -1}),
+            ("set_gains", {}),
+            ("set_gains", {"translational": "a", "rotational": 1.0}),
+        ]
+        for cmd, args in bad:
+            reply = c.request(cmd, **args)
+            assert reply["status"] == "error" and reply["code"] == "bad_args", (cmd, args)
+        raw = RobotClient(server.address, {}, timeout_s=1.0)
+        raw._open()
+        reply = raw.request("hello", version=np.array([1, 1]), config_hash="x", client="odd")
+        assert reply["status"] == "error" and reply["code"] == "version"
+        forged = protocol.encode({"v": 1, "id": float("inf"), "cmd": "state", "deadline": 0.0})
+        raw._sock.send(forged)
+        assert raw._sock.poll(2000)
+        assert protocol.decode(raw._sock.recv())["code"] == "bad_message"
+        # a deadline that is not a time (NaN) is never executed
+        nan = protocol.make_request(7, "move", deadline=float("nan"), pose=pose, ttl_s=1.0)
+        c._sock.send(protocol.encode(nan))
+        assert c._sock.poll(2000)
+        assert protocol.decode(c._sock.recv())["code"] == "expired"
+        assert arm.received == []
+        assert c.request("state")["status"] == "ok"  # still serving
+        raw.close()
+        c.close()
+
+
+def test_reset_needs_recover_after_stop_and_reopens_the_gripper():
+    arm = RecordingArm()
+    with serving(arm, gripper_debounce_s=5.0) as server:
+        c = client_for(server)
+        c.connect()
+        pose = c.call("state")["pose"]
+        c.call("move", pose=pose, gripper=1.0, ttl_s=1.0)  # close
+        assert arm.gripper_cmd == 1.0
+        c.call("stop")
+        reply = c.request("reset", seed=0)
+        assert reply["status"] == "error" and reply["code"] == "stop"
+        c.call("recover")
+        c.call("reset", seed=0)
+        pose = c.call("state")["pose"]
+        c.call("move", pose=pose, gripper=1.0, ttl_s=1.0)  # at once: debounce state reset
+        assert arm.gripper_cmd == 1.0
+        c.close()
+
+
+def test_a_long_reset_keeps_the_session():
+    class SlowResetArm(RecordingArm):
+        def reset(self, seed):
+            time.sleep(0.5)
+            super().reset(seed)
+
+    with serving(SlowResetArm(), session_timeout_s=0.3) as server:
+        c = client_for(server)
+        c.connect()
+        c.call("reset", seed=1, timeout_s=2.0)
+        assert c.request("state")["status"] == "ok"
+        c.close()
+
+
+def test_client_sends_deadlines_in_the_servers_clock():
+    with serving() as server:
+        c = client_for(server)
+        c.connect()
+        assert abs(c.clock_offset_s) < 0.1  # same machine
+        c.clock_offset_s = 30.0  # as if the server's clock ran 30 s ahead: still accepted
+        assert c.request("state")["status"] == "ok"
+        c.clock_offset_s = -30.0  # behind: every deadline has passed on arrival
+        assert c.request("state")["code"] == "expired"
+        c.close()

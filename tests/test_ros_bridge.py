@@ -400,13 +400,15 @@ def test_robot_env_steps_through_the_bridge(rosgraph):
         obs, reward, terminated, truncated, info = env.step(
             np.array([1.0, 0, 0, 0, 0, 0, -1.0], dtype=np.float32)
         )
-        # the server clamps from the pose it measures now, the env from the one it measured
-        # after reset: the arm moved in between, so the step may come back clipped
-        assert info["robot"]["status"] in ("ok", "clipped") and not info["robot"]["fault"]
+        # both ends step from the equilibrium reset published last (not the measured
+        # pose that lags it), so the step arrives exactly and unclipped
+        assert info["robot"]["status"] == "ok" and not info["robot"]["fault"]
         assert obs.shape == (6, SIZE, SIZE) and reward == -1.0 and not terminated
-        got = np.array(rosgraph.wait_received(n + 1)[-1]["pose"])
-        assert pose_violation(got, None, LIMITS) == ""
-        np.testing.assert_allclose(got[:3], start + [MAX_STEP_M, 0, 0], atol=0.011)
+        received = rosgraph.wait_received(n + 1)
+        got = np.array(received[-1]["pose"])
+        before = np.array(received[-2]["pose"])  # reset's last published step
+        assert pose_violation(got, before, LIMITS) == ""
+        np.testing.assert_allclose(got[:3], before[:3] + [MAX_STEP_M, 0, 0], atol=1e-6)
     finally:
         env.close()
 

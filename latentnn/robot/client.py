@@ -70,6 +70,8 @@ class RobotClient:
         self.identity = f"{name}-{uuid.uuid4().hex[:8]}".encode()
         self.boot: str | None = None  # the server's boot id from the last hello
         self.reconnects = 0
+        self.clock_offset_s = 0.0
+        self.malformed_replies = 0
         self.restarts_seen = 0
 
     # ---- connection --------------------------------------------------------------
@@ -98,20 +100,29 @@ class RobotClient:
         while True:
             self._open()
             try:
-                state = self.call(
+                t0 = time.time()
+                reply = self.request(
                     "hello",
                     timeout_s=min(self.timeout_s, max(0.05, limit - time.monotonic())),
                     version=protocol.PROTOCOL_VERSION,
                     config_hash=self.config_hash,
                     client=self.name,
                 )
+                t1 = time.time()
+                if reply["status"] == "error":
+                    raise RobotError(f"hello: {reply.get('error')}", reply.get("code", ""), reply)
             except RobotError as exc:
                 if exc.code != "busy":
+                    self._close_socket()
                     raise RobotRefused(f"robot server at {self.address} refused: {exc}") from exc
                 last = exc
             except RobotTimeout as exc:
                 last = exc
             else:
+                state = reply["state"] or {}
+                # the server's clock minus ours (NTP's estimate): deadlines are sent in the
+                # server's time, so two machines' clocks need not agree
+                self.clock_offset_s = ((reply["t_recv"] - t0) + (reply["t_send"] - t1)) / 2.0
                 boot = state.get("boot")
                 if self.boot is not None and boot != self.boot:
                     self.restarts_seen += 1
@@ -150,7 +161,9 @@ class RobotClient:
         req_id = self._next_id
         self._next_id += 1
         t0 = time.time()
-        msg = protocol.make_request(req_id, cmd, deadline=t0 + timeout, **args)
+        msg = protocol.make_request(
+            req_id, cmd, deadline=t0 + self.clock_offset_s + timeout, **args
+        )
         try:
             self._sock.send(protocol.encode(msg), zmq.NOBLOCK)
         except zmq.Again as exc:
@@ -162,7 +175,11 @@ class RobotClient:
                 if time.monotonic() >= end:
                     raise RobotTimeout(f"{cmd}: no reply within {timeout:.2f} s")
                 continue
-            reply = protocol.decode(self._sock.recv())
+            try:
+                reply = protocol.decode(self._sock.recv())
+            except protocol.ProtocolError:
+                self.malformed_replies += 1
+                continue  # not an answer: keep waiting, within the deadline
             if reply.get("id") != req_id:
                 continue  # a late reply to a request we gave up on
             if reply.get("v") != protocol.PROTOCOL_VERSION:

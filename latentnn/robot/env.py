@@ -40,6 +40,8 @@ from latentnn.robot.safety import (
 )
 
 STATUS_KEYS = ("ok", "clipped", "reflex", "error")
+#: error codes after which ``recover`` makes the arm usable again
+RECOVERABLE_CODES = ("reflex", "stop", "arm", "recover_failed")
 
 
 def robot_limits(cfg: RobotConfig) -> SafetyLimits:
@@ -169,10 +171,14 @@ class RobotEnv(PixelTaskEnv):
                     seed=None if seed is None else int(seed),
                 )
                 if reply["status"] == "error":
-                    if reply.get("code") == "no_session":
+                    code = reply.get("code")
+                    if code == "no_session":
                         self._connected = False
                         continue
-                    raise RobotError(f"reset: {reply.get('error')}", reply.get("code", ""))
+                    if code in RECOVERABLE_CODES:  # a reflex, a stop, an arm fault
+                        self.client.call("recover", timeout_s=self.cfg.reset_timeout_s)
+                        continue
+                    raise RobotError(f"reset: {reply.get('error')}", code or "")
                 self._take(reply["state"])
                 # step from the server's commanded pose (an equilibrium, where the
                 # arm has one), not the measured one that lags it
@@ -234,36 +240,61 @@ class RobotEnv(PixelTaskEnv):
         status = reply["status"]
         if status == "error":
             self.counts["error"] += 1
-            return self._recover("restart" if reply.get("code") == "no_session" else "error")
+            code = reply.get("code")
+            if code == "no_session":
+                return self._recover("restart")
+            return self._recover("error" if code in RECOVERABLE_CODES else "resync")
         self.counts[status] += 1
         self._take(reply["state"])
         if status == "reflex":
             return self._recover("reflex")
-        self._cmd = self._last_good = target
+        self._cmd = self._last_good = self._commanded(target)
         return status, ""
 
+    def _commanded(self, fallback: np.ndarray) -> np.ndarray:
+        """The pose the server actually sent to the arm (after its own clamp)."""
+        ref = self._state.get("commanded")
+        return fallback if ref is None else check_pose(ref)
+
     def _recover(self, fault: str) -> tuple[str | None, str]:
-        """Reconnect if needed, ``recover``, roll back to the last good pose."""
+        """Make the next step safe again, within ``recover_timeout_s``.
+
+        timeout / restart: reconnect (the same session if the server is still there)
+        and resynchronise with the server's commanded pose; the move may or may not
+        have run. reflex / error: ``recover``, then roll back towards the last good
+        pose. Only a reflex or an arm fault sends ``recover``: for a plain timeout the
+        controller's equilibrium is unchanged and must stay the reference.
+        """
         end = time.monotonic() + self.cfg.recover_timeout_s
+        reconnect = fault in ("timeout", "restart")
         while time.monotonic() < end:
             try:
-                if fault in ("timeout", "restart") or not self._connected:
+                if reconnect or not self._connected:
                     self._reconnect(max(0.1, end - time.monotonic()))
-                self.client.call("recover", timeout_s=self.cfg.timeout_s)
+                    reconnect = False
+                if fault in ("reflex", "error"):
+                    self.client.call("recover", timeout_s=self.cfg.timeout_s)
                 state = self.client.call("state")
                 ref = check_pose(state.get("commanded", state["pose"]))
+                if fault not in ("reflex", "error"):
+                    self._take(state)
+                    self._cmd = ref
+                    self.counts["recoveries"] += 1
+                    return "error", fault
                 back, _ = clamp_pose(self._last_good, ref, self.limits)
                 reply = self.client.request(
                     "move", pose=back, gripper=self._gripper, ttl_s=self.cfg.ttl_s
                 )
                 if reply["status"] in ("ok", "clipped"):
                     self._take(reply["state"])
-                    self._cmd = back
+                    self._cmd = self._commanded(back)
                     self.counts["recoveries"] += 1
-                    return reply["status"], fault
-            except (RobotTimeout, RobotError, RobotRefused):
+                    return "reflex" if fault == "reflex" else "error", fault
+            except RobotRefused:
+                return None, fault  # another client took the robot: not ours to fight for
+            except (RobotTimeout, RobotError):
                 self._connected = False
-                fault = fault if fault in ("timeout", "restart") else "timeout"
+                reconnect = True
                 time.sleep(0.05)
         return None, fault
 

@@ -129,7 +129,7 @@ def check_request(msg: dict[str, Any]) -> tuple[int, str, float, dict[str, Any]]
     try:
         req_id, cmd, deadline = int(msg["id"]), str(msg["cmd"]), float(msg["deadline"])
         args = msg.get("args") or {}
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ProtocolError(f"malformed request: {exc!r}") from exc
     if cmd not in COMMANDS:
         raise ProtocolError(f"unknown command {cmd!r}")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import socket
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -392,11 +393,14 @@ class RosArm(Arm):
     def recover(self) -> bool:
         """Ask for error recovery; True once the arm reports a usable mode (franka_ros), or a
         fresh state (a relay, which reports no mode). The next move starts from the
-        measured pose, so nothing is published here."""
+        measured pose after a reflex (the commanded one otherwise), so nothing is
+        published here."""
+        if self._reflex():
+            # the arm stopped itself: its controller restarts from where it stands
+            self._commanded = None
         self._recover_pub.publish(
             self._franka[3].ErrorRecoveryActionGoal() if self._franka else self._Empty()
         )
-        self._commanded = None
         end = time.monotonic() + self.cfg.ros_timeout_s
         while time.monotonic() < end:
             if self._pose()[1] <= self.cfg.state_max_age_s and not self._reflex():
@@ -419,12 +423,27 @@ class RosArm(Arm):
                 self._gains = Client(self.cfg.gains_node, timeout=self.cfg.ros_timeout_s)
             except self._rospy.ROSException as exc:
                 raise LatentnnError(f"set_gains: {self.cfg.gains_node}: {exc}") from exc
-        self._gains.update_configuration(
-            {
-                "translational_stiffness": float(translational),
-                "rotational_stiffness": float(rotational),
-            }
-        )
+        config = {
+            "translational_stiffness": float(translational),
+            "rotational_stiffness": float(rotational),
+        }
+        # a service call has no timeout of its own: a hung reconfigure node must not
+        # block the server, so it runs in a thread the server stops waiting for
+        done: dict[str, Any] = {}
+
+        def call() -> None:
+            try:
+                self._gains.update_configuration(config)
+                done["ok"] = True
+            except Exception as exc:  # noqa: BLE001 - reported below as one line
+                done["error"] = exc
+
+        worker = threading.Thread(target=call, daemon=True)
+        worker.start()
+        worker.join(self.cfg.ros_timeout_s)
+        if "ok" not in done:
+            why = done.get("error", f"no answer within {self.cfg.ros_timeout_s:g} s")
+            raise LatentnnError(f"set_gains: {self.cfg.gains_node}: {why}")
 
     def close(self) -> None:
         for sub in self._subs:

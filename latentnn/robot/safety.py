@@ -187,6 +187,10 @@ class GripperDebounce:
     _changed_at: float = field(default=-math.inf, repr=False)
     suppressed: int = 0
 
+    def reset(self) -> None:
+        """The arm opened its gripper (a reset): open, and free to change at once."""
+        self.state, self._changed_at = -1.0, -math.inf
+
     def __call__(self, command: float, now: float | None = None) -> float:
         command = float(np.clip(command, -1.0, 1.0))
         if not np.isfinite(command):

@@ -40,6 +40,8 @@ from latentnn.robot.safety import GripperDebounce, SafetyLimits, check_pose, cla
 
 #: a move may not ask to be kept for longer than this
 MAX_TTL_S = 5.0
+#: a request may not claim to stay valid for longer than this after it arrives
+MAX_DEADLINE_S = 120.0
 
 
 @dataclass
@@ -67,6 +69,23 @@ class FaultConfig:
 
 class BadRequest(LatentnnError):
     """A request whose arguments this server refuses (reply code ``bad_args``)."""
+
+
+def _number(args: dict, key: str, default: float | None = None) -> float:
+    """A finite real argument (not a bool, string or array), else BadRequest."""
+    value = args.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise BadRequest(f"{key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _seed(args: dict) -> int | None:
+    seed = args.get("seed")
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise BadRequest(f"seed must be None or an integer in [0, 2**63), got {seed!r}")
+    return seed
 
 
 def check_bind_address(address: str, allow_remote: bool) -> str:
@@ -166,12 +185,12 @@ class RobotServer:
         ready: threading.Event | None = None,
     ) -> None:
         """Answer requests until ``stop`` is set (or ``duration_s`` passes)."""
-        self._bind()
-        self.log(f"robot-server: listening on {self.address} (config {self.config_hash})")
-        if ready is not None:
-            ready.set()
         end = None if duration_s is None else time.monotonic() + duration_s
         try:
+            self._bind()
+            self.log(f"robot-server: listening on {self.address} (config {self.config_hash})")
+            if ready is not None:
+                ready.set()
             while not (stop is not None and stop.is_set()):
                 if end is not None and time.monotonic() >= end:
                     break
@@ -228,10 +247,17 @@ class RobotServer:
                 protocol.make_reply(req_id, status, state, code=code, error=error, t_recv=t_recv),
             )
 
-        if t_recv > deadline:
-            # never act on a command its sender has already given up on
+        # hello moves nothing and is how a client learns the server's clock: no deadline
+        if cmd != "hello" and not t_recv <= deadline <= t_recv + MAX_DEADLINE_S:
+            # never act on a command its sender has already given up on (NaN included),
+            # nor on one that claims to stay valid for minutes (clocks far apart)
             self.stats["expired"] += 1
-            answer("error", code="expired", error=f"arrived {t_recv - deadline:.3f} s late")
+            answer(
+                "error",
+                code="expired",
+                error=f"deadline {deadline - t_recv:+.3f} s from arrival: not in "
+                f"[0, {MAX_DEADLINE_S:g}] s (late, or the clocks disagree)",
+            )
             return
         if cmd == "hello":
             self._hello(identity, args, answer)
@@ -251,20 +277,30 @@ class RobotServer:
             except LatentnnError as exc:  # the arm's own fault: stale state, lost camera, ...
                 self.stats["arm_errors"] += 1
                 answer("error", code="arm", error=str(exc))
+            except Exception as exc:  # noqa: BLE001 - one bad request must not end serving
+                # (a ROS exception from the arm, a bug): hold the arm, report, go on
+                self.stats["internal_errors"] += 1
+                self.arm.hold()
+                self._hold_at = None
+                self.log(f"robot-server: {cmd} failed ({type(exc).__name__}: {exc}); arm holds")
+                answer("error", code="internal", error=f"{type(exc).__name__}: {exc}")
+            # a long command (a reset drives home for seconds) is not silence
+            self._owner_seen = time.monotonic()
         if self.faults.restart_every and self.stats["requests"] % self.faults.restart_every == 0:
             self._restart()
 
     def _hello(self, identity: bytes, args: dict, answer) -> None:
         name = str(args.get("client", "?"))
-        if args.get("version") != protocol.PROTOCOL_VERSION:
+        version = args.get("version")
+        if not isinstance(version, int) or version != protocol.PROTOCOL_VERSION:
             answer(
                 "error",
                 code="version",
-                error=f"protocol version {args.get('version')} "
+                error=f"protocol version {version!r} "
                 f"refused: this server speaks {protocol.PROTOCOL_VERSION}",
             )
             return
-        if args.get("config_hash") != self.config_hash:
+        if not isinstance(args.get("config_hash"), str) or args["config_hash"] != self.config_hash:
             answer(
                 "error",
                 {"config": self.config},
@@ -299,18 +335,32 @@ class RobotServer:
         elif cmd == "move":
             self._move(args, answer)
         elif cmd == "reset":
-            seed = args.get("seed")
-            self.arm.reset(None if seed is None else int(seed))
-            self._last_sent, self._hold_at, self._blocked = None, None, ""
+            seed = _seed(args)
+            if self._blocked:
+                answer(
+                    "error",
+                    self._state(),
+                    code=self._blocked,
+                    error=f"arm is in {self._blocked}: send recover before reset",
+                )
+                return
+            # before the arm moves: a reset that fails half way leaves the reference at
+            # the arm's last commanded step, not at the pose before the reset
+            self._last_sent, self._hold_at = None, None
+            self.arm.reset(seed)
+            self.gripper.reset()  # the arm opened its gripper
             self._delay()
             answer("ok", self._state())
         elif cmd == "recover":
+            was_reflex = self._blocked == "reflex"
             ok = self.arm.recover()
-            self._last_sent = None  # the next step is limited from the measured pose
+            if was_reflex:
+                # the arm stopped itself: the next step is limited from its own reference
+                self._last_sent = None
             self._blocked = "" if ok else "reflex"
             answer("ok" if ok else "error", self._state(), code="" if ok else "recover_failed")
         elif cmd == "set_gains":
-            t, r = float(args["translational"]), float(args["rotational"])
+            t, r = _number(args, "translational"), _number(args, "rotational")
             if not (0 <= t <= 3000 and 0 <= r <= 300):
                 raise BadRequest(f"gains {t} N/m, {r} Nm/rad outside [0, 3000] / [0, 300]")
             self.arm.set_gains(t, r)
@@ -330,16 +380,19 @@ class RobotServer:
                 error=f"arm is in {self._blocked}: send recover",
             )
             return
+        pose_arg = args.get("pose")
+        if not isinstance(pose_arg, np.ndarray | list) or np.size(pose_arg) != 7:
+            raise BadRequest("move needs pose: 7 numbers (x, y, z, qx, qy, qz, qw)")
         try:
-            target = check_pose(np.asarray(args["pose"], dtype=np.float64))
-            ttl = float(args.get("ttl_s", 1.0))
-        except (KeyError, TypeError, ValueError, LatentnnError) as exc:
-            raise BadRequest(f"move needs pose [7] and ttl_s: {exc}") from exc
+            target = check_pose(np.asarray(pose_arg, dtype=np.float64))
+        except (TypeError, ValueError, LatentnnError) as exc:
+            raise BadRequest(f"move needs pose [7] of finite numbers: {exc}") from exc
+        ttl = _number(args, "ttl_s", 1.0)
         if not 0 < ttl <= MAX_TTL_S:
             raise BadRequest(f"ttl_s {ttl} outside (0, {MAX_TTL_S}]")
         previous = self._reference()
         pose, clipped = clamp_pose(target, previous, self.limits)
-        gripper = self.gripper(float(args.get("gripper", -1.0)))
+        gripper = self.gripper(_number(args, "gripper", -1.0))
         if self.faults.reflex_rate and self._rng.random() < self.faults.reflex_rate:
             status = "reflex"
         else:
