@@ -9,6 +9,11 @@ Request::
     {"v": PROTOCOL_VERSION, "id": int, "cmd": str, "deadline": unix time s,
      "args": {...}}
 
+``deadline`` is in the server's clock: the client estimates the offset from its
+``hello`` (whose deadline is not checked) and the reply's ``t_recv`` / ``t_send``,
+so the two machines' clocks need not agree. A request that arrives after its
+deadline, or claims one far in the future, is refused without being executed.
+
 Reply::
 
     {"v": PROTOCOL_VERSION, "id": int, "status": ok|clipped|reflex|error,
