@@ -162,3 +162,84 @@ def test_a_simulated_robot_run_takes_the_simulated_tasks_demos(fake_demos):
     cfg = make_config("debug", {"env.task": "robot", "robot.sim_task": "lift"})
     with pytest.raises(LatentnnError, match="holds fake demos, not robot or lift"):
         load_run_demos(cfg, fake_demos)
+
+
+def test_kill9_of_the_server_ends_training_with_one_line_and_it_resumes(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    def start_server(port: str):
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "latentnn.cli",
+                "robot-server",
+                "--sim",
+                "point",
+                "--port",
+                port,
+                "--image-size",
+                "32",
+                "--duration-s",
+                "120",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
+        out = LineReader(proc)
+        return proc, out.wait_for("listening on", 30).split("listening on ")[1].split()[0]
+
+    server, address = start_server("0")
+    port = address.rsplit(":", 1)[1]
+    run = tmp_path / "run"
+    args = [
+        sys.executable,
+        "-m",
+        "latentnn.cli",
+        *robot_train_args(
+            address,
+            run,
+            "--steps",
+            "160",
+            "--train.checkpoint-every",
+            "20",
+            "--robot.timeout-s",
+            "0.5",
+            "--robot.recover-timeout-s",
+            "1",
+            "--robot.reset-timeout-s",
+            "1",
+            "--robot.connect-timeout-s",
+            "1",
+        ),
+    ]
+    train = subprocess.Popen(
+        args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            ckpt = find_checkpoint(run) if run.exists() else None
+            if ckpt is not None and load_state(ckpt)["counters"]["step"] >= 20:
+                break
+            time.sleep(0.2)
+        server.send_signal(signal.SIGKILL)
+        server.wait(10)
+        t0 = time.monotonic()
+        _, err = train.communicate(timeout=60)  # bounded: every wait has a timeout
+        assert train.returncode == 2 and time.monotonic() - t0 < 30
+        assert "did not reset" in err.strip().splitlines()[-1]
+        step = load_state(find_checkpoint(run))["counters"]["step"]
+        assert 20 <= step < 160
+        server, _ = start_server(port)  # the robot is back: resume
+        resumed = subprocess.run(
+            [*args, "--resume"], capture_output=True, text=True, env=env, timeout=120
+        )
+        assert resumed.returncode == 0, resumed.stderr[-2000:]
+        assert load_state(find_checkpoint(run))["counters"]["step"] == 160
+    finally:
+        train.kill()
+        server.kill()
+        server.wait(10)
