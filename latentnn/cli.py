@@ -11,7 +11,7 @@ import os
 import sys
 from pathlib import Path
 
-from latentnn.config import METHODS, PRESETS, field_docs, make_config
+from latentnn.config import LADDER, METHODS, PRESETS, field_docs, make_config
 from latentnn.errors import LatentnnError
 
 # short flag -> config key
@@ -371,7 +371,11 @@ def build_parser() -> argparse.ArgumentParser:
         "ones and retries crashed ones. Extra --section.field flags go to every run.",
     )
     p.add_argument("--tasks", required=True, help="comma-separated, e.g. lift,pointmaze")
-    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated")
+    p.add_argument(
+        "--methods",
+        default=",".join(LADDER),
+        help=f"comma-separated, of {', '.join(METHODS)} (default: the ablation ladder)",
+    )
     p.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,2,5")
     p.add_argument("--preset", default="cpu", choices=list(PRESETS))
     p.add_argument("--budget", type=int, help="env steps per run (default: the preset's)")

@@ -14,7 +14,10 @@ from typing import Any
 
 from latentnn.errors import LatentnnError
 
-METHODS = ("rad", "rad+is", "rad+is+vc", "full")
+#: the paper's ablation ladder (the default grid of sweeps and benchmarks)
+LADDER = ("rad", "rad+is", "rad+is+vc", "full")
+#: the ladder and the paper's baselines
+METHODS = (*LADDER, "coder")
 # p_d per task (paper appendix, Table "p_d"); tasks not listed use 0.15
 DEMO_FRACTION = {
     "lift": 0.15,
@@ -82,6 +85,22 @@ class RobotConfig:
     (latentnn.robot.detectors: blue_patch, red_block)."""
     stiffness: str = ""
     """'N/m,Nm/rad' Cartesian stiffness sent on connect; empty = keep the server's."""
+
+
+@dataclass
+class CoderConfig:
+    """Method ``coder``: contrastive encoder pre-training and auxiliary loss (CURL-style)."""
+
+    pretrain_updates: int = 1000
+    """InfoNCE updates on the demonstrations before RL (ours: ~40 s at the cpu preset)."""
+    aux_weight: float = 1.0
+    """Weight of the contrastive loss in the update after each SAC update (0 = none)."""
+    lr: float = 1e-3
+    """Adam learning rate of the contrastive updates (encoder and W)."""
+    batch_size: int = 128
+    """Demo observations per pre-training update (the negatives are the others)."""
+    key_tau: float = 0.05
+    """EMA rate of the key encoder during pre-training (CURL's encoder tau)."""
 
 
 @dataclass
@@ -296,6 +315,7 @@ class TrainConfig:
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
+    coder: CoderConfig = field(default_factory=CoderConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     latent: LatentConfig = field(default_factory=LatentConfig)
@@ -443,7 +463,7 @@ def resolve(cfg: Config) -> Config:
     # The ablation ladder: rad -> +IS (p_d) -> +VC (value clipping) -> +exploration.
     if t.method == "rad":
         r.demo_fraction = 0.0
-    cfg.agent.value_clip = t.method in ("rad+is+vc", "full")
+    cfg.agent.value_clip = t.method in ("rad+is+vc", "full", "coder")
     validate(cfg)
     return cfg
 

@@ -123,7 +123,12 @@ def make_agent(cfg: Config, obs_shape, action_dim: int, runtime: Runtime, reward
     """The SAC agent of a run (value clipping per method, the runtime's fast path)."""
     from latentnn.agent.sac import SACAgent, identity_reward
 
-    return SACAgent(
+    cls, extra = SACAgent, {}
+    if cfg.train.method == "coder":
+        from latentnn.agent.coder import CoderAgent
+
+        cls, extra = CoderAgent, {"coder": cfg.coder}
+    return cls(
         cfg.agent,
         obs_shape,
         action_dim,
@@ -133,6 +138,7 @@ def make_agent(cfg: Config, obs_shape, action_dim: int, runtime: Runtime, reward
         autocast_dtype=runtime.autocast_dtype,
         channels_last=runtime.channels_last,
         reward_hook=reward_hook or identity_reward,
+        **extra,
     )
 
 

@@ -181,6 +181,7 @@ class Trainer:
         self._tick = (time.perf_counter(), c.step, self.agent.num_updates)
         with _StopFlag() as stop:
             self._stop = stop
+            self._maybe_pretrain()
             self._maybe_fit_model()
             obs = self._start_episode()
             ep_return, ep_len = 0.0, 0
@@ -281,6 +282,40 @@ class Trainer:
 
     def _stop_requested(self) -> bool:
         return self._stop is not None and self._stop.signum is not None
+
+    def _maybe_pretrain(self) -> None:
+        """An agent's pre-training on the demonstrations before RL (``coder``), once."""
+        pretrain = getattr(self.agent, "pretrain", None)
+        total = getattr(getattr(self.agent, "coder", None), "pretrain_updates", 0)
+        if pretrain is None or self.agent.pretrain_done >= total:
+            return
+        if not self.buffer.num_demo_transitions:
+            return
+        bar = self.logger.sub_bar(total, "pre-training encoder", unit="upd")
+        bar.update(self.agent.pretrain_done)
+        t0 = time.perf_counter()
+
+        def progress(done: int, metrics: dict[str, float]) -> None:
+            bar.update(1)
+            if done % 50 == 0:
+                bar.set_postfix(loss=f"{metrics['coder/contrastive_loss']:.3f}")
+
+        metrics = pretrain(
+            lambda n, rng: self.buffer.sample(n, 1.0, rng).obs,
+            self.rng,
+            progress,
+            self._stop_requested,
+        )
+        bar.close()
+        self.logger.log(
+            {
+                **{k.replace("coder/", "pretrain/"): v for k, v in metrics.items()},
+                "pretrain/updates": float(self.agent.pretrain_done),
+                "pretrain/seconds": time.perf_counter() - t0,
+            },
+            self.counters.step,
+        )
+        self.checkpoint()
 
     def _maybe_fit_model(self) -> None:
         c = self.counters

@@ -8,7 +8,7 @@ import csv
 import pytest
 
 from latentnn.cli import main
-from latentnn.config import METHODS, make_config
+from latentnn.config import LADDER, make_config
 from latentnn.errors import LatentnnError
 from latentnn.experiments.bench_output import COLUMNS
 from latentnn.experiments.bench_settings import make_settings
@@ -73,9 +73,9 @@ def test_csv_columns_and_sections(bench):
     assert {r["name"] for r in explore} == {"nearest", "hook, encode o'", "hook, cached"}
     for n in ("100 ", "1,000 ", "10,000 ", "100,000 "):
         assert sum(f", {n}demo states" in r["setting"] for r in explore) == 3
-    # loop: every method, plus the initial model fit of full
+    # loop: every method of the ladder (the default), plus the initial model fit of full
     loop = _rows(rows, "loop")
-    assert [r["name"] for r in loop] == [*METHODS, "full"]
+    assert [r["name"] for r in loop] == [*LADDER, "full"]
     assert loop[-1]["setting"].endswith("initial model fit") and loop[-1]["unit"] == "s"
     assert {r["unit"] for r in loop[:-1]} == {"env steps/s"}
 

@@ -6,7 +6,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-from latentnn.config import METHODS, PRESETS
+from latentnn.config import LADDER, METHODS, PRESETS
 from latentnn.envs import TASKS
 from latentnn.errors import LatentnnError
 
@@ -48,7 +48,7 @@ class BenchSettings:
     """Env steps per loop run (kept below latent.model_every: one model fit per run)."""
     loop_demos: str | None = None
     """Demo file for the loop; default demos/<task>.hdf5, else a few scripted demos."""
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = LADDER
     """Methods of the loop section."""
 
 

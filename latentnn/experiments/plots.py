@@ -26,8 +26,20 @@ from latentnn.experiments.results import RunResult, group, load_runs  # noqa: E4
 from latentnn.experiments.stats import common_grid, curve_band  # noqa: E402
 
 #: fixed colours so a method looks the same in every figure
-COLORS = {"rad": "tab:gray", "rad+is": "tab:blue", "rad+is+vc": "tab:orange", "full": "tab:red"}
-LABELS = {"rad": "RAD", "rad+is": "RAD+IS", "rad+is+vc": "RAD+IS+VC", "full": "Ours (full)"}
+COLORS = {
+    "rad": "tab:gray",
+    "rad+is": "tab:blue",
+    "rad+is+vc": "tab:orange",
+    "full": "tab:red",
+    "coder": "tab:green",
+}
+LABELS = {
+    "rad": "RAD",
+    "rad+is": "RAD+IS",
+    "rad+is+vc": "RAD+IS+VC",
+    "full": "Ours (full)",
+    "coder": "CoDER",
+}
 
 
 def task_curves(by_method: dict[str, list[RunResult]]) -> list[dict[str, float]]:

@@ -61,6 +61,7 @@ class AsyncTrainer(Trainer):
         # train.num_threads is the learner's own)
         if cfg.train.num_threads == 0:
             torch.set_num_threads(max(1, torch.get_num_threads() - 1))
+        self._maybe_pretrain()  # before acting: the first policy uses the trained encoder
         ctx = torch.multiprocessing.get_context("spawn")
         self._nets = {"encoder": self.agent.encoder, "actor": self.agent.actor}
         board = WeightBoard(self._nets, ctx)

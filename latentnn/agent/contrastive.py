@@ -1,0 +1,54 @@
+"""CoDER's contrastive objective (InfoNCE with a momentum key encoder, as CURL).
+
+Two random crops of the same observation are a positive pair; the other
+observations of the batch are the negatives. The query is the online encoder's
+feature of one crop, the key the momentum (slow, EMA) encoder's feature of the
+other; the score of a pair is the bilinear form q^T W k. The loss is the
+cross-entropy of each query's row of scores against its own key.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from latentnn.augment import random_crop
+
+
+class BilinearScore(nn.Module):
+    """score(q, k) = q^T W k for all pairs: [B, F] x [B, F] -> logits [B, B]."""
+
+    def __init__(self, feature_dim: int) -> None:
+        super().__init__()
+        self.W = nn.Parameter(torch.eye(feature_dim) + 0.01 * torch.randn(feature_dim, feature_dim))
+
+    def forward(self, q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        logits = q @ self.W @ k.t()
+        # subtract each row's max: the same softmax, no overflow
+        return logits - logits.max(dim=1, keepdim=True).values.detach()
+
+
+def info_nce(
+    encoder: nn.Module,
+    key_encoder: nn.Module,
+    score: BilinearScore,
+    obs_u8: torch.Tensor,
+    crop_size: int,
+    memory_format: torch.memory_format = torch.contiguous_format,
+) -> tuple[torch.Tensor, float]:
+    """(loss, accuracy) of one InfoNCE step on uint8 ``obs_u8`` [B, 6, H, W].
+
+    accuracy: the fraction of queries whose own key scores highest (1/B by chance).
+    The key encoder gets no gradient (it follows the online one by EMA).
+    """
+    anchor = random_crop(obs_u8, crop_size, memory_format=memory_format)
+    positive = random_crop(obs_u8, crop_size, memory_format=memory_format)
+    q = encoder(anchor).float()
+    with torch.no_grad():
+        k = key_encoder(positive).float()
+    logits = score(q, k)
+    labels = torch.arange(len(q), device=q.device)
+    loss = F.cross_entropy(logits, labels)
+    accuracy = (logits.argmax(dim=1) == labels).float().mean().item()
+    return loss, accuracy
