@@ -47,6 +47,10 @@ class EnvConfig:
     """Reward on every other step."""
     fast_render: bool = True
     """Turn shadows and reflections off (robosuite); ~40% faster rendering on CPU."""
+    fixed_length: bool = False
+    """Fixed-length episodes: success does not end an episode (it runs max_steps steps,
+    r_done on each step in the goal) and the episode counts as a success if any step
+    was (MoDem's and DreamerV2's protocol in the paper)."""
 
 
 @dataclass
@@ -475,7 +479,10 @@ def use_exploration(cfg: Config) -> bool:
 def value_bounds(cfg: Config) -> tuple[float, float]:
     """TD-target clip range [r_live / (1 - gamma), r_done] (DESIGN.md: not the paper's
     printed (1 - gamma) r_live, which is a typo)."""
-    return cfg.env.r_live / (1.0 - cfg.agent.gamma), cfg.env.r_done
+    low = cfg.env.r_live / (1.0 - cfg.agent.gamma)
+    # a fixed-length episode may collect r_done on every remaining step
+    high = cfg.env.r_done / (1.0 - cfg.agent.gamma) if cfg.env.fixed_length else cfg.env.r_done
+    return low, high
 
 
 def validate(cfg: Config) -> None:

@@ -58,7 +58,7 @@ def make_task_env(cfg: Config, seed: int):
         kwargs = {"shadows": not e.fast_render, "reflections": not e.fast_render}
     elif e.task == "robot":
         kwargs = {"robot": cfg.robot}
-    return make_env(
+    env = make_env(
         e.task,
         image_size=e.image_size,
         seed=seed,
@@ -67,6 +67,8 @@ def make_task_env(cfg: Config, seed: int):
         r_live=e.r_live,
         **kwargs,
     )
+    env.fixed_length = e.fixed_length
+    return env
 
 
 def load_run_demos(cfg: Config, path: Path | None):

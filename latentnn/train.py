@@ -108,7 +108,7 @@ def evaluate(
             if video_path is not None and i == 0:
                 frames.append(env.render())
         returns.append(ret)
-        successes.append(float(info["success"]))
+        successes.append(float(episode_success(info)))
         lengths.append(n)
         if progress is not None:
             progress(i + 1)
@@ -119,6 +119,12 @@ def evaluate(
         "eval/return": float(np.mean(returns)),
         "eval/episode_length": float(np.mean(lengths)),
     }
+
+
+def episode_success(info: dict) -> bool:
+    """Whether the episode that ``info`` ends succeeded: its last step, or any step of a
+    fixed-length episode (``env.fixed_length``)."""
+    return bool(info.get("episode_success", info["success"]))
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:
@@ -272,7 +278,7 @@ class Trainer:
         self.counters.episode += 1
         self._acc["train/episode_return"].append(ep_return)
         self._acc["train/episode_length"].append(ep_len)
-        self._acc["train/success"].append(float(info["success"]))
+        self._acc["train/success"].append(float(episode_success(info)))
 
     def _start_episode(self) -> np.ndarray:
         seed = self.cfg.train.seed * 100_003 + self.counters.episode

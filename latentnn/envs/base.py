@@ -39,7 +39,9 @@ class PixelTaskEnv(gym.Env):
     images upright. Action: float32 ``[7]`` in [-1, 1] (clipped).
     Reward: ``r_done`` and ``terminated=True`` on the step that reaches the goal,
     ``r_live`` on every other step; ``truncated=True`` after ``max_steps`` steps.
-    ``info`` always holds ``success`` (bool), ``state`` (float64 flat simulator
+    With ``fixed_length`` (see the attribute) success does not terminate.
+    ``info`` always holds ``success`` (bool, this step), ``episode_success`` (any step
+    of the episode so far), ``state`` (float64 flat simulator
     state) and ``gt`` (dict of ground-truth arrays, for scripted policies only).
     """
 
@@ -48,6 +50,10 @@ class PixelTaskEnv(gym.Env):
     camera_names: tuple[str, str] = ("camera0", "camera1")
     #: task name used by ``make_env``; subclasses override
     task: str = "base"
+    #: fixed-length episodes (``env.fixed_length``): success does not terminate; the
+    #: episode runs ``max_steps`` steps, gets ``r_done`` on every step in the goal, and
+    #: ``info["episode_success"]`` says whether any step was
+    fixed_length: bool = False
 
     def __init__(
         self,
@@ -71,6 +77,7 @@ class PixelTaskEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), dtype=np.float32)
         self._rng = np.random.default_rng(seed)
         self._t = 0
+        self._episode_success = False
         self._last_frames: list[np.ndarray] | None = None
 
     # ---- subclass hooks -------------------------------------------------
@@ -107,7 +114,9 @@ class PixelTaskEnv(gym.Env):
             self._rng = np.random.default_rng(seed)
         self._t = 0
         self._reset_sim(self._rng, options or {})
-        return self._observe(), self._info(self._is_success())
+        success = bool(self._is_success())
+        self._episode_success = success
+        return self._observe(), self._info(success)
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float32).reshape(ACTION_DIM), -1.0, 1.0)
@@ -115,8 +124,9 @@ class PixelTaskEnv(gym.Env):
         self._t += 1
         success = bool(self._is_success())
         reward = self.r_done if success else self.r_live
-        terminated = success
+        terminated = success and not self.fixed_length
         truncated = (not terminated) and self._t >= self.max_steps
+        self._episode_success = self._episode_success or success
         return self._observe(), reward, terminated, truncated, self._info(success)
 
     def render(self) -> np.ndarray:
@@ -137,4 +147,9 @@ class PixelTaskEnv(gym.Env):
         return np.ascontiguousarray(np.concatenate(frames, axis=2).transpose(2, 0, 1))
 
     def _info(self, success: bool) -> dict[str, Any]:
-        return {"success": success, "state": self._sim_state(), "gt": self._ground_truth()}
+        return {
+            "success": success,
+            "episode_success": self._episode_success,
+            "state": self._sim_state(),
+            "gt": self._ground_truth(),
+        }

@@ -102,7 +102,7 @@ def actor_main(spec: ActorSpec, ch: Channels) -> None:
 def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     from latentnn.run import make_agent, make_task_env
     from latentnn.runtime import make_runtime
-    from latentnn.train import EVAL_SEED_BASE, evaluate
+    from latentnn.train import EVAL_SEED_BASE, episode_success, evaluate
 
     cfg, t_cfg = spec.cfg, spec.cfg.train
     runtime = make_runtime(replace(t_cfg, num_threads=1))
@@ -135,7 +135,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
         env_ms = 1000 * (time.perf_counter() - t0)
         step += 1
         done = term or trunc
-        success = float(info["success"])
+        success = float(episode_success(info))
         metrics = info.get("metrics") or None
         step_msg = (
             "step",

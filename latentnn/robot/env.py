@@ -185,7 +185,9 @@ class RobotEnv(PixelTaskEnv):
                 ref = self._state.get("commanded", self._state["pose"])
                 self._cmd = self._last_good = check_pose(ref)
                 self._gripper = -1.0
-                return self._obs, self._info(self._success(), "")
+                success = self._success()
+                self._episode_success = success
+                return self._obs, self._info(success, "")
             except RobotTimeout as exc:
                 last, self._connected = exc, False
                 self.counts["timeouts"] += 1
@@ -214,8 +216,9 @@ class RobotEnv(PixelTaskEnv):
         else:
             success = self._success()
         reward = self.r_done if success else self.r_live
-        terminated = success
+        terminated = success and not self.fixed_length
         truncated = (not terminated) and (truncated_fault or self._t >= self.max_steps)
+        self._episode_success = self._episode_success or success
         info = self._info(success, fault)
         info["robot"].update({"status": status or "error", "latency_ms": latency_ms})
         info["metrics"] = {"robot/latency_ms": latency_ms, "robot/fault": float(bool(fault))}
@@ -328,6 +331,7 @@ class RobotEnv(PixelTaskEnv):
         gripper = float(self._state.get("gripper", 0.0))
         return {
             "success": success,
+            "episode_success": self._episode_success,
             "state": np.concatenate([pose, [gripper]]),
             "gt": {
                 "eef_pos": pose[:3].copy(),

@@ -1,0 +1,87 @@
+"""Fixed-length episodes (``env.fixed_length``): success does not terminate, the episode
+still counts as a success, and the value clip allows the longer return."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from latentnn.config import make_config, value_bounds
+from latentnn.envs import make_env
+from latentnn.train import evaluate
+
+
+class Straight:
+    """An agent that always moves up-right: through the fake goal disc and out again."""
+
+    def act(self, obs, deterministic=False):
+        return np.array([1, 1, 0, 0, 0, 0, 0], np.float32)
+
+
+def test_success_does_not_terminate_but_counts():
+    env = make_env("fake", image_size=32, seed=0, start_noise=0.0, max_steps=12)
+    env.fixed_length = True
+    env.reset(seed=0)
+    rewards, in_goal = [], []
+    for t in range(12):
+        _, r, term, trunc, info = env.step(Straight().act(None))
+        rewards.append(r)
+        in_goal.append(info["success"])
+        assert not term
+        assert trunc == (t == 11)
+    assert any(in_goal) and not in_goal[-1]  # reached the goal, then left it
+    assert info["episode_success"]
+    assert rewards == [100.0 if s else -1.0 for s in in_goal]
+    # counted as a success by evaluation, though the last step is outside the goal
+    env.fixed_length = True
+    assert evaluate(env, Straight(), 2, seed=0)["eval/success_rate"] == 1.0
+    assert evaluate(env, Straight(), 1, seed=0)["eval/episode_length"] == 12
+    env.fixed_length = False  # the default: the episode ends at the goal
+    env.reset(seed=0)
+    for _ in range(12):
+        _, _, term, trunc, info = env.step(Straight().act(None))
+        if term or trunc:
+            break
+    assert term and info["success"]
+
+
+def test_value_clip_allows_rewards_on_every_step():
+    cfg = make_config("cpu", {"env.fixed_length": True})
+    low, high = value_bounds(cfg)
+    assert high == 100.0 / (1 - cfg.agent.gamma) and low < 0
+    assert value_bounds(make_config("cpu"))[1] == 100.0
+
+
+def test_training_runs_fixed_length_episodes(tmp_path, fake_demos):
+    import csv
+
+    from latentnn.cli import main
+
+    run = tmp_path / "run"
+    assert (
+        main(
+            [
+                "train",
+                "--preset",
+                "debug",
+                "--task",
+                "fake",
+                "--method",
+                "rad+is+vc",
+                "--demos",
+                str(fake_demos),
+                "--run-dir",
+                str(run),
+                "--no-progress",
+                "--steps",
+                "100",
+                "--env.fixed-length",
+                "true",
+                "--train.log-every",
+                "20",
+            ]
+        )
+        == 0
+    )
+    rows = list(csv.DictReader(open(run / "train.csv")))
+    lengths = [float(r["train/episode_length"]) for r in rows if r.get("train/episode_length")]
+    assert lengths and all(v == 20.0 for v in lengths)  # the fake task's max_steps
