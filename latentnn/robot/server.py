@@ -212,7 +212,12 @@ class RobotServer:
             self._hold_at = None
             self.arm.hold()
             self.stats["watchdog_holds"] += 1
-            self.log("robot-server: no command within its time-to-live; holding the pose")
+            n = self.stats["watchdog_holds"]
+            if n & (n - 1) == 0:  # 1, 2, 4, 8, ...: a slow client does not flood the log
+                self.log(
+                    f"robot-server: no command within its time-to-live; holding the pose "
+                    f"({n} time{'s' if n > 1 else ''})"
+                )
         if self._owner is not None and now - self._owner_seen > self.session_timeout_s:
             self.log(
                 f"robot-server: client {self._owner.decode(errors='replace')} silent for "
