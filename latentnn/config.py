@@ -97,8 +97,10 @@ class CoderConfig:
 
     pretrain_updates: int = 1000
     """InfoNCE updates on the demonstrations before RL (ours: ~40 s at the cpu preset)."""
-    aux_weight: float = 1.0
-    """Weight of the contrastive loss in the update after each SAC update (0 = none)."""
+    aux_every: int = 1
+    """One contrastive update after every ``aux_every`` SAC updates (0 = none). A separate
+    Adam as in CURL, so a loss weight would be cancelled by Adam's normalisation: the
+    schedule (and ``lr``) set how much it moves the encoder."""
     lr: float = 1e-3
     """Adam learning rate of the contrastive updates (encoder and W)."""
     batch_size: int = 128

@@ -88,7 +88,9 @@ def dense_reward(
     ``strict``: the bonus test is ``dist < epsilon`` (release) instead of ``<=`` (paper).
     """
     inside = dist < epsilon if strict else dist <= epsilon
-    close = inside & (terminated == 0)
+    # no bonus on goal steps: terminal ones, and those of fixed-length episodes, which do
+    # not terminate but earn r_done > 0 (every other step earns r_live < 0)
+    close = inside & (terminated == 0) & (reward <= 0)
     # Steps to go T* - t* as in the paper (t* the matched state's index in its demo, T*
     # that demo's length). The release uses the power T - t* + 1 (one extra factor
     # alpha = 0.98 everywhere); we keep the paper's T - t* in both modes.

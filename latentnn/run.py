@@ -72,6 +72,17 @@ def make_task_env(cfg: Config, seed: int):
 
 
 def load_run_demos(cfg: Config, path: Path | None):
+    episodes = _load_run_demos(cfg, path)
+    if cfg.env.fixed_length:
+        # demos were recorded ending at the goal; in fixed-length episodes the goal does not
+        # terminate, so their last step bootstraps (from the stored final frame) like an
+        # online goal step instead of being worth r_done alone
+        for ep in episodes:
+            ep.terminated = np.zeros_like(ep.terminated)
+    return episodes
+
+
+def _load_run_demos(cfg: Config, path: Path | None):
     if path is None:
         if cfg.train.method != "rad" or use_exploration(cfg):
             raise LatentnnError(

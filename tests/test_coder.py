@@ -108,3 +108,32 @@ def test_coder_trains_with_the_auxiliary_loss_and_resumes(tmp_path, fake_demos):
     state = load_state(find_checkpoint(run))
     assert state["counters"]["step"] == 250 and state["agent"]["num_updates"] > updates
     assert len(list(csv.DictReader(open(run / "pretrain.csv")))) == 1  # not pre-trained again
+
+
+def test_scores_in_fp32_under_bf16_and_aux_every_schedules_the_updates():
+    import numpy as np
+
+    from latentnn.agent.coder import CoderAgent
+
+    cfg = make_config("debug", {"env.task": "fake", "train.method": "coder", "coder.aux_every": 2})
+    torch.manual_seed(0)
+    s = cfg.env.image_size
+    agent = CoderAgent(
+        cfg.agent,
+        (6, s, s),
+        7,
+        cfg.env.crop_size,
+        value_bounds(cfg),
+        torch.device("cpu"),
+        autocast_dtype=torch.bfloat16,
+        coder=cfg.coder,
+    )
+    dtypes = []
+    agent.score.register_forward_hook(lambda m, i, out: dtypes.append(out.dtype))
+    buf = fake_buffer(cfg, num_steps=60)
+    rng = np.random.default_rng(0)
+    got = [
+        ("coder/contrastive_loss" in agent.update(buf.sample(16, 0.5, rng), t)) for t in range(4)
+    ]
+    assert got == [True, False, True, False]
+    assert dtypes == [torch.float32, torch.float32]

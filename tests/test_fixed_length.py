@@ -85,3 +85,23 @@ def test_training_runs_fixed_length_episodes(tmp_path, fake_demos):
     rows = list(csv.DictReader(open(run / "train.csv")))
     lengths = [float(r["train/episode_length"]) for r in rows if r.get("train/episode_length")]
     assert lengths and all(v == 20.0 for v in lengths)  # the fake task's max_steps
+
+
+def test_fixed_length_demos_bootstrap_and_goal_steps_get_no_bonus(fake_demos):
+    import torch
+
+    from latentnn.explore import dense_reward
+    from latentnn.run import load_run_demos
+
+    plain = load_run_demos(make_config("debug", {"env.task": "fake"}), fake_demos)
+    fixed = load_run_demos(
+        make_config("debug", {"env.task": "fake", "env.fixed_length": True}), fake_demos
+    )
+    assert all(ep.terminated[-1] for ep in plain)  # recorded ending at the goal
+    assert not any(ep.terminated.any() for ep in fixed)
+    # a non-terminal goal step (r_done) inside epsilon gets no bonus; a normal step does
+    zeros = torch.zeros(2)
+    _, bonus = dense_reward(
+        torch.tensor([100.0, -1.0]), zeros, zeros, 1.0, zeros, torch.full((2,), 3.0), 0.98, 0.5
+    )
+    assert bonus[0] == 0 and bonus[1] > 0

@@ -127,6 +127,9 @@ def test_udp_malformed_datagrams_are_counted_and_ignored(udp):
         json.dumps({**good, "t": 1.0, "pos": [float("nan"), 0, 0]}).encode(),
         json.dumps({**good, "t": 1.0, "clutch": "yes"}).encode(),
         json.dumps({**good, "t": "later"}).encode(),
+        b'{"t": 1' + b"0" * 400 + b', "pos": [0, 0, 0], "quat": [0, 0, 0, 1], "gripper": 0, '
+        b'"clutch": true}',  # an integer too large for a float
+        json.dumps({**good, "t": 1.0, "quat": [1e200] * 4}).encode(),  # infinite norm
     ]
     for payload in bad:
         raw(payload)

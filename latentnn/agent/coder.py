@@ -2,8 +2,9 @@
 
 1. Before any RL, the encoder is pre-trained with InfoNCE (``contrastive.py``)
    on the demonstration observations for ``coder.pretrain_updates`` updates.
-2. During RL, every SAC update is followed by one contrastive update on the same
-   batch's observations, an auxiliary loss weighted by ``coder.aux_weight``.
+2. During RL, every ``coder.aux_every``-th SAC update is followed by one contrastive
+   update on the same batch's observations (an auxiliary loss with its own Adam, as
+   CURL's).
 
 Otherwise the ``rad+is+vc`` agent (demo over-sampling, value clipping). The key
 encoder is the SAC target encoder (a momentum copy, as in CURL) when the agent
@@ -39,7 +40,7 @@ class CoderAgent(SACAgent):
         self.pretrain_done = 0
 
     # ---- one contrastive update -------------------------------------------------------
-    def contrastive_update(self, obs_u8: torch.Tensor, weight: float = 1.0) -> dict[str, float]:
+    def contrastive_update(self, obs_u8: torch.Tensor) -> dict[str, float]:
         with self._autocast():
             loss, acc = info_nce(
                 self.encoder,
@@ -50,7 +51,7 @@ class CoderAgent(SACAgent):
                 self.memory_format,
             )
         self.contrastive_opt.zero_grad(set_to_none=True)
-        (weight * loss).backward()
+        loss.backward()
         self.contrastive_opt.step()
         return {"coder/contrastive_loss": loss.item(), "coder/contrastive_accuracy": acc}
 
@@ -85,8 +86,9 @@ class CoderAgent(SACAgent):
     # ---- RL with the auxiliary loss ---------------------------------------------------
     def update(self, batch, step: int) -> dict[str, float]:
         metrics = super().update(batch, step)
-        if self.coder.aux_weight > 0:
-            metrics.update(self.contrastive_update(batch.obs, self.coder.aux_weight))
+        every = self.coder.aux_every
+        if every > 0 and (self.num_updates - 1) % every == 0:
+            metrics.update(self.contrastive_update(batch.obs))
             if self.key_encoder is not self.encoder_target:
                 self._follow_key()  # the SAC target encoder follows in _soft_update
         return metrics

@@ -47,7 +47,9 @@ def info_nce(
     q = encoder(anchor).float()
     with torch.no_grad():
         k = key_encoder(positive).float()
-    logits = score(q, k)
+    # scores in fp32 even under bf16 autocast: logits of 10-50 would step by 0.06-0.25
+    with torch.autocast(q.device.type, enabled=False):
+        logits = score(q, k)
     labels = torch.arange(len(q), device=q.device)
     loss = F.cross_entropy(logits, labels)
     accuracy = (logits.argmax(dim=1) == labels).float().mean().item()

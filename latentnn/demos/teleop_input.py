@@ -299,7 +299,10 @@ class UdpPoseSource:
                 return
             arrival = self._clock()
             with self._lock:
-                self._handle(payload, arrival)
+                try:
+                    self._handle(payload, arrival)
+                except Exception:  # noqa: BLE001 - one bad datagram must not end the stream
+                    self.num_malformed += 1
 
     def _handle(self, payload: bytes, arrival: float) -> None:
         pose = self._parse(payload)
@@ -328,15 +331,19 @@ class UdpPoseSource:
             quat = np.asarray(msg["quat"], dtype=np.float64)
         except (ValueError, TypeError, KeyError, UnicodeDecodeError):
             return None
-        numbers_ok = all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-            for x in (t, gripper)
-        )
+        try:
+            numbers_ok = all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in (t, gripper)
+            )
+        except OverflowError:  # an integer too large for a float
+            return None
         if not numbers_ok or not isinstance(clutch, bool) or pos.shape != (3,):
             return None
         if quat.shape != (4,) or not np.all(np.isfinite(pos)) or not np.all(np.isfinite(quat)):
             return None
-        if np.linalg.norm(quat) < 1e-6:
+        norm = np.linalg.norm(quat)
+        if not np.isfinite(norm) or norm < 1e-6:
             return None
         return {
             "t": float(t),

@@ -61,7 +61,12 @@ class AsyncTrainer(Trainer):
         # train.num_threads is the learner's own)
         if cfg.train.num_threads == 0:
             torch.set_num_threads(max(1, torch.get_num_threads() - 1))
-        self._maybe_pretrain()  # before acting: the first policy uses the trained encoder
+        with _StopFlag() as stop:  # before acting: the first policy uses the trained encoder
+            self._stop = stop
+            self._maybe_pretrain()  # Ctrl-C / SIGTERM end it; it checkpoints what it did
+            if stop.signum is not None:
+                self.logger.close()
+                return self.summary(True)
         ctx = torch.multiprocessing.get_context("spawn")
         self._nets = {"encoder": self.agent.encoder, "actor": self.agent.actor}
         board = WeightBoard(self._nets, ctx)
