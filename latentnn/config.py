@@ -128,6 +128,11 @@ class AgentConfig:
     """Rows of a batch the encoder processes at a time in an update (the critic loss is
     back-propagated per block, gradients summed: the same step). Small blocks keep the
     conv activations in the CPU cache. 0 = auto: 64 on CPU, the whole batch on a GPU."""
+    compile: bool = False
+    """Compile the conv encoders with torch.compile (inductor: fuses the norm + ReLU
+    passes). Paper-size update 172 vs 209 ms here (benchmarks/results/update_compile.md);
+    ~45 s of compiling on first use, cached on disk (TORCHINDUCTOR_CACHE_DIR, default
+    ~/.cache/latentnn/inductor) for later runs. Without a C++ compiler: eager, with a note."""
     hidden_dim: int = 1024
     """Width of the two hidden layers of actor and critics."""
     critic_layernorm: bool = False

@@ -33,6 +33,7 @@ RESUMABLE_KEYS = {
     "train.video_every_evals",
     "train.fast_cpu",
     "agent.encoder_chunk",  # how the encoder splits a batch: the same update
+    "agent.compile",  # the same networks, compiled or not
     # how acting and learning are scheduled; the state they save is the same
     "train.mode",
     "train.max_lag",

@@ -31,6 +31,31 @@ def identity_reward(batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
     return batch.reward, {}
 
 
+def compile_encoders(
+    modules: list[torch.nn.Module], shape: tuple[int, ...], memory_format: torch.memory_format
+) -> bool:
+    """torch.compile ``modules`` in place (their state_dict keys stay the same). Returns
+    False, with a note, and leaves them eager where compiling is not possible here."""
+    import os
+    import shutil
+    import sys
+
+    if shutil.which(os.environ.get("CXX", "g++")) is None and shutil.which("c++") is None:
+        print(
+            "latentnn: note: agent.compile needs a C++ compiler (g++); running eager",
+            file=sys.stderr,
+        )
+        return False
+    os.environ.setdefault(
+        "TORCHINDUCTOR_CACHE_DIR", os.path.expanduser("~/.cache/latentnn/inductor")
+    )
+    # a graph the compiler fails on runs eager (torch logs why) instead of ending the run
+    torch._dynamo.config.suppress_errors = True
+    for m in modules:
+        m.compile(dynamic=False)
+    return True
+
+
 class SACAgent:
     def __init__(
         self,
@@ -67,6 +92,12 @@ class SACAgent:
         self.encoder_target = (
             copy.deepcopy(self.encoder).requires_grad_(False) if cfg.target_encoder else None
         )
+        if cfg.compile:
+            compile_encoders(
+                [m for m in (self.encoder, self.encoder_target) if m is not None],
+                (1, *crop_shape),
+                self.memory_format,
+            )
         self.actor = Actor(
             cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max
         ).to(device)

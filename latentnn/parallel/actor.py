@@ -107,7 +107,9 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     cfg, t_cfg = spec.cfg, spec.cfg.train
     runtime = make_runtime(replace(t_cfg, num_threads=1))
     env = make_task_env(cfg, t_cfg.seed)  # every reset is seeded below, as in sync mode
-    agent = make_agent(cfg, env.observation_space.shape, env.action_space.shape[0], runtime)
+    # the actor only acts (batch 1): compiling its encoder would cost ~45 s for nothing
+    acting = replace(cfg, agent=replace(cfg.agent, compile=False))
+    agent = make_agent(acting, env.observation_space.shape, env.action_space.shape[0], runtime)
     nets = {"encoder": agent.encoder, "actor": agent.actor}
     torch.manual_seed(t_cfg.seed * 1_000_003 + spec.start_step)
     rng = np.random.default_rng([t_cfg.seed, spec.start_step])
