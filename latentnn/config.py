@@ -174,6 +174,9 @@ class ReplayConfig:
     demo_fraction: float = -1.0
     """p_d: at least ceil(p_d * b) demo transitions per batch; -1 = task default; set
     to 0 by --method rad."""
+    n_step: int = 1
+    """n-step TD targets for SAC (DrQ-v2 uses 3): the -1 per step reaches a value n times
+    faster. 1 = the paper's. Not with method full (its bonus is per transition)."""
 
 
 @dataclass
@@ -540,6 +543,13 @@ def validate(cfg: Config) -> None:
     ):
         if value < 1:
             raise LatentnnError(f"{name} must be >= 1, got {value}")
+    if not 1 <= cfg.replay.n_step <= 20:
+        raise LatentnnError(f"replay.n_step must be in [1, 20], got {cfg.replay.n_step}")
+    if cfg.replay.n_step > 1 and use_exploration(cfg):
+        raise LatentnnError(
+            "replay.n_step > 1 is not supported with method full: the exploration bonus is "
+            "defined per transition (use n_step 1)"
+        )
     if cfg.agent.encoder_chunk < 0:
         raise LatentnnError(f"agent.encoder_chunk must be >= 0, got {cfg.agent.encoder_chunk}")
     if cfg.train.mode not in ("sync", "async"):

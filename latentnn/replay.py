@@ -36,6 +36,8 @@ class Batch:
     terminated:    float32 [B]   1 where o' is a goal state (no bootstrap)
     is_demo:       bool    [B]
     index:         int64   [B]   slot of o (for cached per-slot quantities)
+    discount:      float32 [B] or None: gamma^k of an n-step batch (k <= n steps taken,
+                   fewer at an episode's end); None for 1-step batches (use gamma)
     """
 
     obs: torch.Tensor
@@ -45,6 +47,7 @@ class Batch:
     terminated: torch.Tensor
     is_demo: torch.Tensor
     index: torch.Tensor
+    discount: torch.Tensor | None = None
 
 
 class ReplayBuffer:
@@ -184,8 +187,46 @@ class ReplayBuffer:
             index=torch.from_numpy(slots.astype(np.int64)).to(dev),
         )
 
-    def sample(self, batch_size: int, demo_fraction: float, rng: np.random.Generator) -> Batch:
-        return self.gather(self.sample_slots(batch_size, demo_fraction, rng))
+    def gather_n_step(self, slots: np.ndarray, n: int, gamma: float) -> Batch:
+        """Like ``gather``, with n-step returns: reward = sum_k gamma^k r_{t+k} over up to
+        ``n`` steps, next_obs = o_{t+k}, discount = gamma^k. The sum stops early at a
+        goal (terminated: no bootstrap) and at an episode's last stored frame (a
+        truncation, or the newest frame: it bootstraps from there). Demo and online
+        segments never mix: both end in a frame with no transition."""
+        cur = slots.copy()
+        ret = np.zeros(len(slots), dtype=np.float64)
+        disc = np.ones(len(slots), dtype=np.float64)
+        done = np.zeros(len(slots), dtype=bool)
+        going = np.ones(len(slots), dtype=bool)
+        nxt = cur
+        for _ in range(n):
+            ret[going] += disc[going] * self.rewards[cur[going]]
+            disc[going] *= gamma
+            done[going] = self.terminated[cur[going]] > 0
+            nxt = np.where(going, self._next_slot(cur), nxt)
+            # continue only from a frame that has a stored transition
+            going &= ~done & self.valid[nxt]
+            cur = np.where(going, nxt, cur)
+        batch = self.gather(slots)
+        dev = self.device
+        batch.reward = torch.from_numpy(ret.astype(np.float32)).to(dev)
+        batch.next_obs = torch.from_numpy(self.frames[nxt]).to(dev)
+        batch.terminated = torch.from_numpy(done.astype(np.float32)).to(dev)
+        batch.discount = torch.from_numpy(disc.astype(np.float32)).to(dev)
+        return batch
+
+    def sample(
+        self,
+        batch_size: int,
+        demo_fraction: float,
+        rng: np.random.Generator,
+        n_step: int = 1,
+        gamma: float = 0.99,
+    ) -> Batch:
+        slots = self.sample_slots(batch_size, demo_fraction, rng)
+        if n_step > 1:
+            return self.gather_n_step(slots, n_step, gamma)
+        return self.gather(slots)
 
     # ---- checkpointing ----------------------------------------------------
     def state_dict(self) -> dict:

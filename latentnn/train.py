@@ -263,8 +263,9 @@ class Trainer:
         return max(0, self.update_target() - self.agent.num_updates)
 
     def _update(self) -> None:
+        r = self.cfg.replay
         batch = self.buffer.sample(
-            self.cfg.replay.batch_size, self.cfg.replay.demo_fraction, self.rng
+            r.batch_size, r.demo_fraction, self.rng, r.n_step, self.cfg.agent.gamma
         )
         for k, v in self.agent.update(batch, self.counters.step).items():
             self._acc[k if "/" in k else f"train/{k}"].append(v)

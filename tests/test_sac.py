@@ -93,7 +93,7 @@ def test_td_target_uses_the_target_encoder(rng):
             p.add_(torch.randn_like(p))
     outputs, seen = [], []
     agent.encoder_target.register_forward_hook(lambda m, i, out: outputs.append(out))
-    agent.td_target = lambda r, d, feat: seen.append(feat) or r
+    agent.td_target = lambda r, d, feat, discount=None: seen.append(feat) or r
     agent.update(batch, step=0)
     assert len(outputs) == 1 and torch.equal(seen[0], outputs[0].float())
     assert seen[0].abs().max() <= 1.0  # tanh-bounded features

@@ -149,14 +149,21 @@ class SACAgent:
 
     # ---- learning -----------------------------------------------------------
     def td_target(
-        self, reward: torch.Tensor, terminated: torch.Tensor, next_feat: torch.Tensor
+        self,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+        next_feat: torch.Tensor,
+        discount: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """r + gamma (1 - d) (min Q'(o', a') - alpha log pi(a'|o')), clipped (VC)."""
+        """r + gamma (1 - d) (min Q'(o', a') - alpha log pi(a'|o')), clipped (VC).
+
+        ``discount``: per-sample gamma^k of an n-step batch (r is then the k-step sum)."""
         with torch.no_grad(), self._autocast(heads=True):
             next_action, next_logp = self.actor(next_feat)
             tq1, tq2 = self.critic_target(next_feat, next_action)
         soft_v = torch.min(tq1, tq2) - self.alpha.detach() * next_logp
-        target = reward + self.cfg.gamma * (1.0 - terminated) * soft_v
+        gamma = self.cfg.gamma if discount is None else discount
+        target = reward + gamma * (1.0 - terminated) * soft_v
         if self.value_bounds is not None:
             target = target.clamp(*self.value_bounds)
         return target
@@ -185,7 +192,7 @@ class SACAgent:
         target_encoder = self.encoder if self.encoder_target is None else self.encoder_target
         with torch.no_grad(), self._autocast():
             next_feat = torch.cat([target_encoder(next_obs[c]) for c in chunks])
-        target = self.td_target(reward, batch.terminated, next_feat.float())
+        target = self.td_target(reward, batch.terminated, next_feat.float(), batch.discount)
 
         self.critic_opt.zero_grad(set_to_none=True)
         feats, q1s, losses = [], [], []
