@@ -159,8 +159,8 @@ class AgentConfig:
     log_std_max: float = 2.0
     """Upper bound of the actor's log-std."""
     mlp_bf16: bool = False
-    """With the fast path, also run actor/critic MLPs in bf16 (faster for 1024-wide
-    heads; Q then has ~3 significant digits)."""
+    """With the fast path, also run the actor/critic MLPs' hidden layers in bf16 (for
+    1024-wide heads); their output layers stay fp32, so Q keeps fp32 precision."""
     value_clip: bool = False
     """Clip TD targets to [r_live / (1 - gamma), r_done]; set by --method (vc)."""
 

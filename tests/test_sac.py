@@ -166,3 +166,21 @@ def test_act_is_bounded_and_deterministic_when_asked():
     a1, a2 = agent.act(obs, deterministic=True), agent.act(obs, deterministic=True)
     assert a1.shape == (7,) and np.all(np.abs(a1) <= 1) and np.array_equal(a1, a2)
     assert not np.array_equal(agent.act(obs), agent.act(obs))
+
+
+def test_bf16_heads_keep_fp32_outputs():
+    from latentnn.agent.networks import Critic
+
+    critic = Critic(16, 7, 32)
+    feat, action = torch.randn(4, 16), torch.rand(4, 7)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        q1, _ = critic(feat, action)
+        hidden = critic.q1[0](torch.cat([feat, action], -1))
+    assert hidden.dtype == torch.bfloat16  # the hidden layers do run in bf16
+    assert q1.dtype == torch.float32
+    # the output layer itself computed in fp32: it matches an fp32 pass on its input
+    x = critic.q1[:-1](torch.cat([feat, action], -1).bfloat16().float())
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = critic.q1[-1](x.bfloat16())
+    ref = torch.nn.functional.linear(x.bfloat16().float(), critic.q1[-1].weight, critic.q1[-1].bias)
+    assert out.dtype == torch.float32 and torch.allclose(out, ref)

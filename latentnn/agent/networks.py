@@ -66,15 +66,27 @@ class Encoder(nn.Module):
         return self.head(x.flatten(1))
 
 
+class Fp32Linear(nn.Linear):
+    """A Linear that computes in fp32 even under autocast: with ``agent.mlp_bf16`` the
+    hidden layers run in bf16, but Q values and the action mean / log-std keep fp32
+    precision (bf16 would give |Q| ~ 30 steps of 0.125-0.25, the size of the -1 per
+    step). Without autocast it is a plain Linear (same parameters, same state_dict)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):
+            return F.linear(x.float(), self.weight, self.bias)
+
+
 def mlp(d_in: int, hidden: int, d_out: int, layernorm: bool = False) -> nn.Sequential:
-    """Two hidden ReLU layers; ``layernorm`` puts a LayerNorm before each ReLU."""
+    """Two hidden ReLU layers; ``layernorm`` puts a LayerNorm before each ReLU; an fp32
+    output layer (``Fp32Linear``)."""
     layers: list[nn.Module] = []
     for d in (d_in, hidden):
         layers.append(nn.Linear(d, hidden))
         if layernorm:
             layers.append(nn.LayerNorm(hidden))
         layers.append(nn.ReLU())
-    return nn.Sequential(*layers, nn.Linear(hidden, d_out))
+    return nn.Sequential(*layers, Fp32Linear(hidden, d_out))
 
 
 class Actor(nn.Module):

@@ -125,8 +125,9 @@ class SACAgent:
     def _autocast(self, heads: bool = False):
         """Autocast for the conv encoder; for the MLP heads only if ``mlp_bf16``.
 
-        fp32 heads by default: a bf16 Q output has ~3 significant digits, i.e.
-        steps of 0.125-0.25 at |Q| ~ 30, the size of the -1 per-step signal.
+        fp32 heads by default; with ``mlp_bf16`` the hidden layers run in bf16 and the
+        output layers in fp32 (``networks.Fp32Linear``): a bf16 Q would have ~3
+        significant digits, steps of 0.125-0.25 at |Q| ~ 30, the size of the -1 per step.
         """
         if self.autocast_dtype is None or (heads and not self.cfg.mlp_bf16):
             return contextlib.nullcontext()
