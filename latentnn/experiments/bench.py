@@ -100,7 +100,7 @@ def random_batch(batch_size: int, image_size: int, device: torch.device, seed: i
     shape = (batch_size, 6, image_size, image_size)
     frames = torch.randint(0, 256, shape, dtype=torch.uint8, generator=g)
     batch = _script("explore_cost").make_batch(frames, torch.arange(batch_size) * 7)
-    return replace(batch, **{k: v.to(device) for k, v in vars(batch).items()})
+    return replace(batch, **{k: v.to(device) for k, v in vars(batch).items() if v is not None})
 
 
 def compute_paths(notes: list[str]) -> list[tuple[torch.device, bool]]:
@@ -200,14 +200,26 @@ def bench_env(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
 
 
 # ---- sac --------------------------------------------------------------------------
-def sac_agent(preset: str, device: torch.device, fast: bool, encoder_chunk: int = 0):
+def sac_agent(
+    preset: str,
+    device: torch.device,
+    fast: bool,
+    encoder_chunk: int = 0,
+    overrides: dict | None = None,
+):
     """A seeded rad+is+vc agent of ``preset`` for the fake task's [6, S, S] frames, fp32 or
-    the fast path (bf16 autocast + channels_last); also benchmarks/update_speed.py's."""
+    the fast path (bf16 autocast + channels_last); also benchmarks/update_speed.py's and
+    update_compile.py's (``overrides``: more config fields, e.g. agent.compile)."""
     from latentnn.agent.sac import SACAgent
 
     cfg = make_config(
         preset,
-        {"env.task": "fake", "train.method": "rad+is+vc", "agent.encoder_chunk": encoder_chunk},
+        {
+            "env.task": "fake",
+            "train.method": "rad+is+vc",
+            "agent.encoder_chunk": encoder_chunk,
+            **(overrides or {}),
+        },
     )
     size = cfg.env.image_size
     torch.manual_seed(0)
