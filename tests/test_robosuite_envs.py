@@ -106,8 +106,8 @@ def test_sparse_reward_and_truncation():
 def test_info_keys_state_and_ground_truth(lift64):
     obs, info = lift64.reset(seed=0)
     obs, reward, terminated, truncated, info = lift64.step(np.zeros(7))
-    assert set(info) == {"success", "state", "gt"}
-    assert info["success"] is False
+    assert set(info) == {"success", "episode_success", "state", "gt"}
+    assert info["success"] is False and info["episode_success"] is False
     state = info["state"]
     assert state.dtype == np.float64 and state.ndim == 1
     np.testing.assert_array_equal(state, lift64.robosuite_env.sim.get_state().flatten())
