@@ -16,10 +16,12 @@ def debug_config(**overrides):
     return make_config("debug", {"env.task": "fake", "train.method": "rad+is+vc", **overrides})
 
 
-def make_agent(cfg, autocast_dtype=None, channels_last=False, seed=0, **kw) -> SACAgent:
+def make_agent(
+    cfg, autocast_dtype=None, channels_last=False, seed=0, cls=SACAgent, **kw
+) -> SACAgent:
     torch.manual_seed(seed)
     s = cfg.env.image_size
-    return SACAgent(
+    return cls(
         cfg.agent,
         (6, s, s),
         7,
@@ -50,15 +52,20 @@ def fake_buffer(cfg, num_steps: int = 200, num_demos: int = 3, seed: int = 0) ->
     return buf
 
 
+def train_args(demos, run_dir, *extra: str, method: str = "rad+is+vc") -> list[str]:
+    """``latentnn train`` arguments (for ``latentnn.cli.main``): debug preset, fake task,
+    no progress bar; ``extra`` flags are appended (a later flag wins)."""
+    return [
+        *("train", "--preset", "debug", "--task", "fake", "--method", method),
+        *("--demos", str(demos), "--run-dir", str(run_dir), "--no-progress", *extra),
+    ]
+
+
 def cli_train_args(demos, run_dir, *extra: str) -> list[str]:
     """``latentnn train`` in a subprocess: debug preset, fake task, rad+is+vc, no bar."""
     import sys
 
-    return [
-        *(sys.executable, "-m", "latentnn.cli", "train"),
-        *("--preset", "debug", "--task", "fake", "--method", "rad+is+vc"),
-        *("--demos", str(demos), "--run-dir", str(run_dir), "--no-progress", *extra),
-    ]
+    return [sys.executable, "-m", "latentnn.cli", *train_args(demos, run_dir, *extra)]
 
 
 def record_pid_and_sleep(path: str, seconds: float = 60.0) -> None:

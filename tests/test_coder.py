@@ -9,25 +9,15 @@ import torch
 
 from latentnn.checkpoint import find_checkpoint, load_state
 from latentnn.cli import main
-from latentnn.config import make_config, value_bounds
+from latentnn.config import make_config
 
-from .helpers import fake_buffer
+from .helpers import fake_buffer, make_agent, train_args
 
 
-def coder_agent(cfg, seed=0):
+def coder_agent(cfg, seed=0, autocast_dtype=None):
     from latentnn.agent.coder import CoderAgent
 
-    torch.manual_seed(seed)
-    s = cfg.env.image_size
-    return CoderAgent(
-        cfg.agent,
-        (6, s, s),
-        7,
-        cfg.env.crop_size,
-        value_bounds(cfg),
-        torch.device("cpu"),
-        coder=cfg.coder,
-    )
+    return make_agent(cfg, autocast_dtype, seed=seed, cls=CoderAgent, coder=cfg.coder)
 
 
 def test_contrastive_loss_falls_on_a_fixed_batch():
@@ -76,26 +66,8 @@ def test_pretraining_moves_the_encoder_and_counts_its_updates():
 
 def test_coder_trains_with_the_auxiliary_loss_and_resumes(tmp_path, fake_demos):
     run = tmp_path / "run"
-    args = [
-        "train",
-        "--preset",
-        "debug",
-        "--task",
-        "fake",
-        "--method",
-        "coder",
-        "--demos",
-        str(fake_demos),
-        "--run-dir",
-        str(run),
-        "--no-progress",
-        "--coder.pretrain-updates",
-        "20",
-        "--coder.batch-size",
-        "16",
-        "--train.log-every",
-        "50",
-    ]
+    extra = ("--coder.pretrain-updates", "20", "--coder.batch-size", "16")
+    args = train_args(fake_demos, run, *extra, "--train.log-every", "50", method="coder")
     assert main([*args, "--steps", "150"]) == 0
     pre = list(csv.DictReader(open(run / "pretrain.csv")))
     assert float(pre[0]["pretrain/updates"]) == 20 and int(pre[0]["step"]) == 0
@@ -113,21 +85,8 @@ def test_coder_trains_with_the_auxiliary_loss_and_resumes(tmp_path, fake_demos):
 def test_scores_in_fp32_under_bf16_and_aux_every_schedules_the_updates():
     import numpy as np
 
-    from latentnn.agent.coder import CoderAgent
-
     cfg = make_config("debug", {"env.task": "fake", "train.method": "coder", "coder.aux_every": 2})
-    torch.manual_seed(0)
-    s = cfg.env.image_size
-    agent = CoderAgent(
-        cfg.agent,
-        (6, s, s),
-        7,
-        cfg.env.crop_size,
-        value_bounds(cfg),
-        torch.device("cpu"),
-        autocast_dtype=torch.bfloat16,
-        coder=cfg.coder,
-    )
+    agent = coder_agent(cfg, autocast_dtype=torch.bfloat16)
     dtypes = []
     agent.score.register_forward_hook(lambda m, i, out: dtypes.append(out.dtype))
     buf = fake_buffer(cfg, num_steps=60)

@@ -56,32 +56,11 @@ def test_training_runs_fixed_length_episodes(tmp_path, fake_demos):
 
     from latentnn.cli import main
 
+    from .helpers import train_args
+
     run = tmp_path / "run"
-    assert (
-        main(
-            [
-                "train",
-                "--preset",
-                "debug",
-                "--task",
-                "fake",
-                "--method",
-                "rad+is+vc",
-                "--demos",
-                str(fake_demos),
-                "--run-dir",
-                str(run),
-                "--no-progress",
-                "--steps",
-                "100",
-                "--env.fixed-length",
-                "true",
-                "--train.log-every",
-                "20",
-            ]
-        )
-        == 0
-    )
+    extra = ("--steps", "100", "--env.fixed-length", "true", "--train.log-every", "20")
+    assert main(train_args(fake_demos, run, *extra)) == 0
     rows = list(csv.DictReader(open(run / "train.csv")))
     lengths = [float(r["train/episode_length"]) for r in rows if r.get("train/episode_length")]
     assert lengths and all(v == 20.0 for v in lengths)  # the fake task's max_steps

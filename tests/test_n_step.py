@@ -109,28 +109,8 @@ def test_n_step_is_validated_and_trains(tmp_path, fake_demos):
     from latentnn.checkpoint import find_checkpoint, load_state
     from latentnn.cli import main
 
+    from .helpers import train_args
+
     run = tmp_path / "run"
-    assert (
-        main(
-            [
-                "train",
-                "--preset",
-                "debug",
-                "--task",
-                "fake",
-                "--method",
-                "rad+is+vc",
-                "--demos",
-                str(fake_demos),
-                "--run-dir",
-                str(run),
-                "--no-progress",
-                "--steps",
-                "80",
-                "--replay.n-step",
-                "3",
-            ]
-        )
-        == 0
-    )
+    assert main(train_args(fake_demos, run, "--steps", "80", "--replay.n-step", "3")) == 0
     assert load_state(find_checkpoint(run))["agent"]["num_updates"] == 80

@@ -68,6 +68,18 @@ def test_train_against_a_robot_server_logs_robot_metrics(tmp_path, mode):
     assert moves >= 80  # training steps, plus the evaluation episodes
 
 
+def wait_for_checkpoint(run: Path, step: int, proc, timeout_s: float = 60) -> None:
+    """Wait until ``run`` holds a checkpoint at ``step`` or later (training in ``proc``)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        ckpt = find_checkpoint(run) if run.exists() else None
+        if ckpt is not None and load_state(ckpt)["counters"]["step"] >= step:
+            return
+        time.sleep(0.2)
+    proc.kill()
+    raise AssertionError(f"no checkpoint at step {step}: {proc.stderr.read()[-2000:]}")
+
+
 class LineReader:
     """Collects a subprocess's output lines in a thread, so waits can be bounded."""
 
@@ -128,15 +140,7 @@ def test_kill9_of_the_training_client_server_holds_and_run_resumes(tmp_path):
             args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, text=True
         )
         # wait for a checkpoint past step 40, then kill -9 mid-run
-        end = time.monotonic() + 60
-        while time.monotonic() < end:
-            ckpt = find_checkpoint(run) if run.exists() else None
-            if ckpt is not None and load_state(ckpt)["counters"]["step"] >= 40:
-                break
-            time.sleep(0.2)
-        else:
-            train.kill()
-            raise AssertionError(f"no checkpoint: {train.stderr.read() if train.poll() else ''}")
+        wait_for_checkpoint(run, 40, train)
         train.send_signal(signal.SIGKILL)
         train.wait(10)
         # the server notices the silent client within its session timeout and holds
@@ -219,12 +223,7 @@ def test_kill9_of_the_server_ends_training_with_one_line_and_it_resumes(tmp_path
         args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env
     )
     try:
-        end = time.monotonic() + 60
-        while time.monotonic() < end:
-            ckpt = find_checkpoint(run) if run.exists() else None
-            if ckpt is not None and load_state(ckpt)["counters"]["step"] >= 20:
-                break
-            time.sleep(0.2)
+        wait_for_checkpoint(run, 20, train)
         server.send_signal(signal.SIGKILL)
         server.wait(10)
         t0 = time.monotonic()
