@@ -101,9 +101,9 @@ class LineReader:
         raise AssertionError(f"no {pattern!r} within {timeout_s} s; got {self.lines[-5:]}")
 
 
-def test_kill9_of_the_training_client_server_holds_and_run_resumes(tmp_path):
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    server = subprocess.Popen(
+def start_point_server(port: str, *extra: str):
+    """``latentnn robot-server --sim point`` in a subprocess: (process, its output, address)."""
+    proc = subprocess.Popen(
         [
             sys.executable,
             "-m",
@@ -112,23 +112,27 @@ def test_kill9_of_the_training_client_server_holds_and_run_resumes(tmp_path):
             "--sim",
             "point",
             "--port",
-            "0",
+            port,
             "--image-size",
             "32",
-            "--session-timeout-s",
-            "1.0",
             "--duration-s",
             "120",
+            *extra,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        env=env,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
+    out = LineReader(proc)
+    address = out.wait_for("listening on", 30).split("listening on ")[1].split()[0]
+    return proc, out, address
+
+
+def test_kill9_of_the_training_client_server_holds_and_run_resumes(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    server, out, address = start_point_server("0", "--session-timeout-s", "1.0")
     try:
-        out = LineReader(server)
-        line = out.wait_for("listening on", 30)
-        address = line.split("listening on ")[1].split()[0]
         run = tmp_path / "run"
         args = [
             sys.executable,
@@ -171,31 +175,7 @@ def test_a_simulated_robot_run_takes_the_simulated_tasks_demos(fake_demos):
 def test_kill9_of_the_server_ends_training_with_one_line_and_it_resumes(tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
-    def start_server(port: str):
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "latentnn.cli",
-                "robot-server",
-                "--sim",
-                "point",
-                "--port",
-                port,
-                "--image-size",
-                "32",
-                "--duration-s",
-                "120",
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env=env,
-        )
-        out = LineReader(proc)
-        return proc, out.wait_for("listening on", 30).split("listening on ")[1].split()[0]
-
-    server, address = start_server("0")
+    server, _, address = start_point_server("0")
     port = address.rsplit(":", 1)[1]
     run = tmp_path / "run"
     args = [
@@ -232,7 +212,7 @@ def test_kill9_of_the_server_ends_training_with_one_line_and_it_resumes(tmp_path
         assert "did not reset" in err.strip().splitlines()[-1]
         step = load_state(find_checkpoint(run))["counters"]["step"]
         assert 20 <= step < 160
-        server, _ = start_server(port)  # the robot is back: resume
+        server, _, _ = start_point_server(port)  # the robot is back: resume
         resumed = subprocess.run(
             [*args, "--resume"], capture_output=True, text=True, env=env, timeout=120
         )
