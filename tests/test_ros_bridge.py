@@ -233,6 +233,10 @@ class Ros:
             str(MAX_STEP_M),
             "--home-pose",
             HOME,
+            # the bridge's 1 s default would drop a gripper change that follows an earlier
+            # test's within a second; debouncing is tested in test_robot.py
+            "--gripper-debounce-s",
+            "0",
             "--equilibrium-topic",
             "/fake/equilibrium_pose",
             "--state-topic",
