@@ -48,19 +48,17 @@ def _overrides(args: argparse.Namespace) -> dict[str, str]:
 def cmd_collect(args: argparse.Namespace) -> int:
     from latentnn.demos.collect import collect_demos
     from latentnn.demos.io import check_writable, save_demos
-    from latentnn.envs import make_env
 
     check_writable(args.out, args.overwrite)  # before any work: a refusal costs nothing
     episodes, stats = collect_demos(
         args.task, args.num_demos, image_size=args.image_size, seed=args.seed, progress=True
     )
-    env = make_env(args.task, image_size=args.image_size)
     save_demos(
         Path(args.out),
         episodes,
         task=args.task,
         image_size=args.image_size,
-        camera_names=tuple(env.camera_names),
+        camera_names=stats["camera_names"],
     )
     lengths = [ep.length for ep in episodes]
     print(

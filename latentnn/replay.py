@@ -176,16 +176,39 @@ class ReplayBuffer:
 
     def gather(self, slots: np.ndarray) -> Batch:
         nxt = self._next_slot(slots)
+        return self._batch(slots, nxt, self.rewards[slots], self.terminated[slots])
+
+    def _batch(
+        self,
+        slots: np.ndarray,
+        nxt: np.ndarray,
+        reward: np.ndarray,
+        terminated: np.ndarray,
+        discount: np.ndarray | None = None,
+    ) -> Batch:
+        """The transitions from ``slots`` to the frames at ``nxt``, on the buffer's device."""
         dev = self.device
+
+        def put(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(a).to(dev)
+
         return Batch(
-            obs=torch.from_numpy(self.frames[slots]).to(dev),
-            action=torch.from_numpy(self.actions[slots]).to(dev),
-            reward=torch.from_numpy(self.rewards[slots]).to(dev),
-            next_obs=torch.from_numpy(self.frames[nxt]).to(dev),
-            terminated=torch.from_numpy(self.terminated[slots]).to(dev),
-            is_demo=torch.from_numpy(slots < self.num_demo_slots).to(dev),
-            index=torch.from_numpy(slots.astype(np.int64)).to(dev),
+            obs=put(self.frames[slots]),
+            action=put(self.actions[slots]),
+            reward=put(reward),
+            next_obs=put(self.frames[nxt]),
+            terminated=put(terminated),
+            is_demo=put(slots < self.num_demo_slots),
+            index=put(slots.astype(np.int64)),
+            discount=None if discount is None else put(discount),
         )
+
+    def sample_obs(
+        self, batch_size: int, demo_fraction: float, rng: np.random.Generator
+    ) -> torch.Tensor:
+        """uint8 [B, 6, H, W]: the observations of a batch ``sample`` would draw, alone."""
+        slots = self.sample_slots(batch_size, demo_fraction, rng)
+        return torch.from_numpy(self.frames[slots]).to(self.device)
 
     def gather_n_step(self, slots: np.ndarray, n: int, gamma: float) -> Batch:
         """Like ``gather``, with n-step returns: reward = sum_k gamma^k r_{t+k} over up to
@@ -207,13 +230,13 @@ class ReplayBuffer:
             # continue only from a frame that has a stored transition
             going &= ~done & self.valid[nxt]
             cur = np.where(going, nxt, cur)
-        batch = self.gather(slots)
-        dev = self.device
-        batch.reward = torch.from_numpy(ret.astype(np.float32)).to(dev)
-        batch.next_obs = torch.from_numpy(self.frames[nxt]).to(dev)
-        batch.terminated = torch.from_numpy(done.astype(np.float32)).to(dev)
-        batch.discount = torch.from_numpy(disc.astype(np.float32)).to(dev)
-        return batch
+        return self._batch(
+            slots,
+            nxt,
+            ret.astype(np.float32),
+            done.astype(np.float32),
+            disc.astype(np.float32),
+        )
 
     def sample(
         self,

@@ -59,17 +59,16 @@ def make_task_env(cfg: Config, seed: int):
         kwargs = {"shadows": not e.fast_render, "reflections": not e.fast_render}
     elif e.task == "robot":
         kwargs = {"robot": cfg.robot}
-    env = make_env(
+    return make_env(
         e.task,
         image_size=e.image_size,
         seed=seed,
         max_steps=e.max_steps,
         r_done=e.r_done,
         r_live=e.r_live,
+        fixed_length=e.fixed_length,
         **kwargs,
     )
-    env.fixed_length = e.fixed_length
-    return env
 
 
 def load_run_demos(cfg: Config, path: Path | None):

@@ -30,6 +30,8 @@ EVAL_SEED_BASE = 1_000_000
 class Agent(Protocol):
     num_updates: int  # the policy version: SAC updates so far
 
+    pretrain_progress: tuple[int, int]  # (done, total) pre-training updates before RL
+
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
     def update(self, batch: Any, step: int) -> dict[str, float]: ...
     def state_dict(self) -> dict: ...
@@ -124,7 +126,7 @@ def evaluate(
 def episode_success(info: dict) -> bool:
     """Whether the episode that ``info`` ends succeeded: its last step, or any step of a
     fixed-length episode (``env.fixed_length``)."""
-    return bool(info.get("episode_success", info["success"]))
+    return bool(info["episode_success"])
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:
@@ -205,7 +207,7 @@ class Trainer:
                 ep_return, ep_len, obs = ep_return + reward, ep_len + 1, next_obs
                 t1 = time.perf_counter()
                 self._acc["time/env_ms"].append(1000 * (t1 - t0))
-                self._record_env_metrics(info)
+                self._record_env_metrics(info.get("metrics"))
                 if self.updates_owed():
                     self._acc["time/policy_lag"].append(0.0)
                     while self.updates_owed():
@@ -213,7 +215,7 @@ class Trainer:
                     self._acc["time/update_ms"].append(1000 * (time.perf_counter() - t1))
                 self._maybe_fit_model()
                 if term or trunc:
-                    self._end_episode(ep_return, ep_len, info)
+                    self._end_episode(ep_return, ep_len, episode_success(info))
                     if c.episode % t_cfg.eval_every == 0:
                         self._evaluate()
                         if self.reached_target():
@@ -270,16 +272,16 @@ class Trainer:
         for k, v in self.agent.update(batch, self.counters.step).items():
             self._acc[k if "/" in k else f"train/{k}"].append(v)
 
-    def _record_env_metrics(self, info: dict) -> None:
+    def _record_env_metrics(self, metrics: dict[str, float] | None) -> None:
         """Per-step figures an env reports in ``info["metrics"]`` (e.g. ``robot/`` keys)."""
-        for k, v in (info.get("metrics") or {}).items():
+        for k, v in (metrics or {}).items():
             self._acc[k].append(float(v))
 
-    def _end_episode(self, ep_return: float, ep_len: int, info: dict) -> None:
+    def _end_episode(self, ep_return: float, ep_len: int, success: bool) -> None:
         self.counters.episode += 1
         self._acc["train/episode_return"].append(ep_return)
         self._acc["train/episode_length"].append(ep_len)
-        self._acc["train/success"].append(float(episode_success(info)))
+        self._acc["train/success"].append(float(success))
 
     def _start_episode(self) -> np.ndarray:
         seed = self.cfg.train.seed * 100_003 + self.counters.episode
@@ -292,14 +294,11 @@ class Trainer:
 
     def _maybe_pretrain(self) -> None:
         """An agent's pre-training on the demonstrations before RL (``coder``), once."""
-        pretrain = getattr(self.agent, "pretrain", None)
-        total = getattr(getattr(self.agent, "coder", None), "pretrain_updates", 0)
-        if pretrain is None or self.agent.pretrain_done >= total:
-            return
-        if not self.buffer.num_demo_transitions:
+        done, total = self.agent.pretrain_progress
+        if done >= total or not self.buffer.num_demo_transitions:
             return
         bar = self.logger.sub_bar(total, "pre-training encoder", unit="upd")
-        bar.update(self.agent.pretrain_done)
+        bar.update(done)
         t0 = time.perf_counter()
 
         def progress(done: int, metrics: dict[str, float]) -> None:
@@ -307,8 +306,8 @@ class Trainer:
             if done % 50 == 0:
                 bar.set_postfix(loss=f"{metrics['coder/contrastive_loss']:.3f}")
 
-        metrics = pretrain(
-            lambda n, rng: self.buffer.sample(n, 1.0, rng).obs,
+        metrics = self.agent.pretrain(
+            lambda n, rng: self.buffer.sample_obs(n, 1.0, rng),
             self.rng,
             progress,
             self._stop_requested,
@@ -317,7 +316,7 @@ class Trainer:
         self.logger.log(
             {
                 **{k.replace("coder/", "pretrain/"): v for k, v in metrics.items()},
-                "pretrain/updates": float(self.agent.pretrain_done),
+                "pretrain/updates": float(self.agent.pretrain_progress[0]),
                 "pretrain/seconds": time.perf_counter() - t0,
             },
             self.counters.step,

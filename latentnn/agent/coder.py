@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from latentnn.agent.contrastive import BilinearScore, info_nce
-from latentnn.agent.sac import SACAgent
+from latentnn.agent.sac import SACAgent, soft_update
 from latentnn.config import CoderConfig
 
 
@@ -39,6 +39,10 @@ class CoderAgent(SACAgent):
         )
         self.pretrain_done = 0
 
+    @property
+    def pretrain_progress(self) -> tuple[int, int]:
+        return self.pretrain_done, self.coder.pretrain_updates
+
     # ---- one contrastive update -------------------------------------------------------
     def contrastive_update(self, obs_u8: torch.Tensor) -> dict[str, float]:
         with self._autocast():
@@ -55,10 +59,8 @@ class CoderAgent(SACAgent):
         self.contrastive_opt.step()
         return {"coder/contrastive_loss": loss.item(), "coder/contrastive_accuracy": acc}
 
-    @torch.no_grad()
     def _follow_key(self) -> None:
-        for p, kp in zip(self.encoder.parameters(), self.key_encoder.parameters()):
-            kp.lerp_(p, self.coder.key_tau)
+        soft_update(self.encoder, self.key_encoder, self.coder.key_tau)
 
     # ---- pre-training on demonstrations -----------------------------------------------
     def pretrain(

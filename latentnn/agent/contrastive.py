@@ -24,9 +24,8 @@ class BilinearScore(nn.Module):
         self.W = nn.Parameter(torch.eye(feature_dim) + 0.01 * torch.randn(feature_dim, feature_dim))
 
     def forward(self, q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-        logits = q @ self.W @ k.t()
-        # subtract each row's max: the same softmax, no overflow
-        return logits - logits.max(dim=1, keepdim=True).values.detach()
+        # cross_entropy's log-softmax is stable by itself: no max subtraction needed
+        return q @ self.W @ k.t()
 
 
 def info_nce(

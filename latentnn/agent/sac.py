@@ -31,11 +31,9 @@ def identity_reward(batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
     return batch.reward, {}
 
 
-def compile_encoders(
-    modules: list[torch.nn.Module], shape: tuple[int, ...], memory_format: torch.memory_format
-) -> bool:
-    """torch.compile ``modules`` in place (their state_dict keys stay the same). Returns
-    False, with a note, and leaves them eager where compiling is not possible here."""
+def compile_encoders(modules: list[torch.nn.Module]) -> None:
+    """torch.compile ``modules`` in place (their state_dict keys stay the same); with a
+    note, leaves them eager where compiling is not possible here."""
     import os
     import shutil
     import sys
@@ -45,7 +43,7 @@ def compile_encoders(
             "latentnn: note: agent.compile needs a C++ compiler (g++); running eager",
             file=sys.stderr,
         )
-        return False
+        return
     os.environ.setdefault(
         "TORCHINDUCTOR_CACHE_DIR", os.path.expanduser("~/.cache/latentnn/inductor")
     )
@@ -53,7 +51,13 @@ def compile_encoders(
     torch._dynamo.config.suppress_errors = True
     for m in modules:
         m.compile(dynamic=False)
-    return True
+
+
+@torch.no_grad()
+def soft_update(net: torch.nn.Module, target: torch.nn.Module, tau: float) -> None:
+    """target <- (1 - tau) target + tau net, parameter by parameter (Polyak)."""
+    for p, tp in zip(net.parameters(), target.parameters()):
+        tp.lerp_(p, tau)
 
 
 class SACAgent:
@@ -93,11 +97,7 @@ class SACAgent:
             copy.deepcopy(self.encoder).requires_grad_(False) if cfg.target_encoder else None
         )
         if cfg.compile:
-            compile_encoders(
-                [m for m in (self.encoder, self.encoder_target) if m is not None],
-                (1, *crop_shape),
-                self.memory_format,
-            )
+            compile_encoders([m for m in (self.encoder, self.encoder_target) if m is not None])
         self.actor = Actor(
             cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max
         ).to(device)
@@ -117,6 +117,9 @@ class SACAgent:
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=fused)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.temperature_lr)
         self.num_updates = 0
+
+    #: pre-training updates before RL: (done, total); plain SAC has none (CoderAgent does)
+    pretrain_progress: tuple[int, int] = (0, 0)
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -257,8 +260,7 @@ class SACAgent:
         if self.encoder_target is not None:
             pairs.append((self.encoder, self.encoder_target, self.cfg.encoder_tau))
         for net, target, tau in pairs:
-            for p, tp in zip(net.parameters(), target.parameters()):
-                tp.lerp_(p, tau)
+            soft_update(net, target, tau)
 
     # ---- checkpointing --------------------------------------------------------
     def state_dict(self) -> dict:

@@ -26,10 +26,12 @@ import numpy as np
 
 from latentnn.envs.base import ACTION_DIM
 from latentnn.errors import LatentnnError
+from latentnn.robot.safety import quat_conj, quat_mul, quat_normalize, quat_to_rotvec
 
 OPEN, CLOSE = -1.0, 1.0
 #: seconds the UDP receiver thread blocks in recv before checking for close()
 RECV_POLL_S = 0.05
+IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -224,13 +226,6 @@ class UdpPoseSource:
     def __init__(
         self, cfg: UdpConfig | None = None, clock: Callable[[], float] = time.monotonic
     ) -> None:
-        try:
-            from scipy.spatial.transform import Rotation
-        except ImportError as exc:
-            raise LatentnnError(
-                "--input udp needs scipy: pip install scipy (or the sim extra)"
-            ) from exc
-        self._rotation = Rotation
         self.cfg = (cfg or UdpConfig()).validate()
         self._clock = clock
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -260,7 +255,7 @@ class UdpPoseSource:
 
     def _reset_motion(self) -> None:
         self._dpos = np.zeros(3)
-        self._drot = self._rotation.identity()
+        self._drot = IDENTITY_QUAT
 
     def read(self, timeout: float) -> Reading:
         self._stop.wait(max(timeout, 0.0))  # datagrams are taken in meanwhile
@@ -273,17 +268,12 @@ class UdpPoseSource:
             motion = np.concatenate(
                 [
                     self._dpos / self.cfg.metres_per_unit,
-                    self._drot.as_rotvec() / self.cfg.radians_per_unit,
+                    quat_to_rotvec(self._drot) / self.cfg.radians_per_unit,
                 ]
             )
             self._reset_motion()
             gripper = self._gripper
         return Reading(np.append(np.clip(motion, -1.0, 1.0), gripper).astype(np.float32))
-
-    def stale(self) -> bool:
-        """No datagram yet, or none for more than ``stale_after_s``."""
-        with self._lock:
-            return self._stale()
 
     def _stale(self) -> bool:
         last = self._last_arrival
@@ -318,7 +308,7 @@ class UdpPoseSource:
         if prev is not None and prev["clutch"] and pose["clutch"]:
             self._dpos = self._dpos + (pose["pos"] - prev["pos"])
             # relative rotation in the reference (world) frame: R_new R_prev^-1
-            self._drot = pose["rot"] * prev["rot"].inv() * self._drot
+            self._drot = quat_mul(quat_mul(pose["rot"], quat_conj(prev["rot"])), self._drot)
         self._gripper = 2.0 * pose["gripper"] - 1.0
         self._prev = pose
 
@@ -348,7 +338,7 @@ class UdpPoseSource:
         return {
             "t": float(t),
             "pos": pos,
-            "rot": self._rotation.from_quat(quat),  # scalar-last (x, y, z, w), normalised
+            "rot": quat_normalize(quat),  # scalar-last (x, y, z, w)
             "gripper": float(np.clip(gripper, 0.0, 1.0)),
             "clutch": clutch,
         }

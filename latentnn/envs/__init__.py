@@ -48,18 +48,20 @@ def make_env(
     max_steps: int | None = None,
     r_done: float = 100.0,
     r_live: float = -1.0,
+    fixed_length: bool = False,
     **kwargs: Any,
 ) -> PixelTaskEnv:
     """Build task ``task`` with uint8 ``[6, image_size, image_size]`` observations.
 
-    ``max_steps`` defaults to the paper's episode length for the task; extra
-    ``kwargs`` go to the task class (e.g. rendering options).
+    ``max_steps`` defaults to the paper's episode length for the task;
+    ``fixed_length``: success does not end an episode (``PixelTaskEnv.fixed_length``);
+    extra ``kwargs`` go to the task class (e.g. rendering options).
     """
     module_name, cls_name, default_len = _lookup(task)
     check_image_size(image_size)
     module = importlib.import_module(module_name)
     cls = getattr(module, cls_name)
-    return cls(
+    env = cls(
         image_size=image_size,
         max_steps=max_steps or default_len,
         r_done=r_done,
@@ -67,6 +69,8 @@ def make_env(
         seed=seed,
         **kwargs,
     )
+    env.fixed_length = bool(fixed_length)
+    return env
 
 
 __all__ = ["TASKS", "PixelTaskEnv", "default_max_steps", "make_env"]

@@ -109,10 +109,7 @@ class PixelTaskEnv(gym.Env):
         return self._t
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        self._t = 0
+        self._begin_episode(seed)
         self._reset_sim(self._rng, options or {})
         success = bool(self._is_success())
         self._episode_success = success
@@ -123,11 +120,24 @@ class PixelTaskEnv(gym.Env):
         self._apply_action(action)
         self._t += 1
         success = bool(self._is_success())
+        reward, terminated, truncated = self._outcome(success)
+        return self._observe(), reward, terminated, truncated, self._info(success)
+
+    # ---- the episode contract, shared with envs that override reset/step ------------------
+    def _begin_episode(self, seed: int | None) -> None:
+        gym.Env.reset(self, seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._t = 0
+
+    def _outcome(self, success: bool, cut: bool = False) -> tuple[float, bool, bool]:
+        """(reward, terminated, truncated) of the step just taken (``_t`` counts it);
+        ``cut``: the episode cannot go on (e.g. a robot fault), so it is truncated."""
         reward = self.r_done if success else self.r_live
         terminated = success and not self.fixed_length
-        truncated = (not terminated) and self._t >= self.max_steps
+        truncated = (not terminated) and (cut or self._t >= self.max_steps)
         self._episode_success = self._episode_success or success
-        return self._observe(), reward, terminated, truncated, self._info(success)
+        return reward, terminated, truncated
 
     def render(self) -> np.ndarray:
         """Both cameras side by side, uint8 ``[H, 2W, 3]`` (for videos)."""

@@ -61,12 +61,34 @@ class AsyncTrainer(Trainer):
         # train.num_threads is the learner's own)
         if cfg.train.num_threads == 0:
             torch.set_num_threads(max(1, torch.get_num_threads() - 1))
-        with _StopFlag() as stop:  # before acting: the first policy uses the trained encoder
+        with _StopFlag() as stop:  # one flag from pre-training to the last update
             self._stop = stop
-            self._maybe_pretrain()  # Ctrl-C / SIGTERM end it; it checkpoints what it did
+            # before acting: the first policy uses the pre-trained encoder; a Ctrl-C /
+            # SIGTERM during it ends the run (it checkpoints what it did)
+            self._maybe_pretrain()
             if stop.signum is not None:
                 self.logger.close()
                 return self.summary(True)
+            self._start_actor()
+            try:
+                self._loop()
+                interrupted = stop.signum is not None
+            except ActorFailed:
+                self._shutdown_actor()
+                self.checkpoint()  # keep every transition taken in so far
+                raise
+            finally:
+                if self._eval_bar is not None:
+                    self._eval_bar.close()
+                self._shutdown_actor()
+        self._flush()
+        self.checkpoint()
+        self.logger.close()
+        return self.summary(interrupted)
+
+    def _start_actor(self) -> None:
+        """The weight board, the channels and the actor process."""
+        c, cfg = self.counters, self.cfg
         ctx = torch.multiprocessing.get_context("spawn")
         self._nets = {"encoder": self.agent.encoder, "actor": self.agent.actor}
         board = WeightBoard(self._nets, ctx)
@@ -88,23 +110,6 @@ class AsyncTrainer(Trainer):
         writer = getattr(self._ch.transitions, "_writer", None)
         if writer is not None:
             writer.close()
-        try:
-            with _StopFlag() as stop:
-                self._stop = stop
-                self._loop()
-                interrupted = stop.signum is not None
-        except ActorFailed:
-            self._shutdown_actor()
-            self.checkpoint()  # keep every transition taken in so far
-            raise
-        finally:
-            if self._eval_bar is not None:
-                self._eval_bar.close()
-            self._shutdown_actor()
-        self._flush()
-        self.checkpoint()
-        self.logger.close()
-        return self.summary(interrupted)
 
     def _loop(self) -> None:
         c, t_cfg = self.counters, self.cfg.train
@@ -172,11 +177,11 @@ class AsyncTrainer(Trainer):
             if version >= 0:
                 self._acc["time/policy_lag"].append(float(self.agent.num_updates - version))
             self._acc["time/env_ms"].append(env_ms)
-            self._record_env_metrics({"metrics": metrics})
+            self._record_env_metrics(metrics)
             self._ep_return += reward
             self._ep_len += 1
             if term or trunc:
-                self._end_episode(self._ep_return, self._ep_len, {"success": success})
+                self._end_episode(self._ep_return, self._ep_len, bool(success))
                 self._episode_ended = True
         elif kind == "reset":
             self.buffer.start_episode(msg[1])

@@ -69,9 +69,7 @@ class RobotClient:
         # client again (its session continues) instead of a second one it must refuse
         self.identity = f"{name}-{uuid.uuid4().hex[:8]}".encode()
         self.boot: str | None = None  # the server's boot id from the last hello
-        self.reconnects = 0
         self.clock_offset_s = 0.0
-        self.malformed_replies = 0
         self.restarts_seen = 0
 
     # ---- connection --------------------------------------------------------------
@@ -139,10 +137,6 @@ class RobotClient:
             time.sleep(delay)
             delay = min(1.0, delay * 2)
 
-    def reconnect(self, timeout_s: float | None = None) -> dict[str, Any]:
-        self.reconnects += 1
-        return self.connect(timeout_s)
-
     def close(self, timeout_s: float = 0.2) -> None:
         """End the session politely if the server answers quickly; always close."""
         if self._sock is not None:
@@ -178,7 +172,6 @@ class RobotClient:
             try:
                 reply = protocol.decode(self._sock.recv())
             except protocol.ProtocolError:
-                self.malformed_replies += 1
                 continue  # not an answer: keep waiting, within the deadline
             if reply.get("id") != req_id:
                 continue  # a late reply to a request we gave up on

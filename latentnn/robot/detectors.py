@@ -180,7 +180,9 @@ class PixelSuccessDetector:
         self.cfg = preset(cfg) if isinstance(cfg, str) else cfg.validate()
 
     def __call__(self, image: np.ndarray) -> tuple[bool, float]:
-        return detect(image, self.cfg)
+        # validated once, at construction: nothing to check per env step
+        fraction = colour_fraction(image, self.cfg)
+        return fraction > self.cfg.threshold, fraction
 
 
 def load_frames(path: str) -> np.ndarray:

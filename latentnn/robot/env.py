@@ -65,13 +65,8 @@ def robot_limits(cfg: RobotConfig) -> SafetyLimits:
 
 
 def robot_config_dict(cfg: RobotConfig, image_size: int) -> dict[str, Any]:
-    """What client and server must agree on; the server builds the same dict."""
-    return {
-        "protocol": protocol.PROTOCOL_VERSION,
-        "limits": robot_limits(cfg).as_dict(),
-        "image_size": int(image_size),
-        "sim": cfg.sim_task,
-    }
+    """What this client and the server must agree on (``protocol.shared_config``)."""
+    return protocol.shared_config(robot_limits(cfg).as_dict(), image_size, cfg.sim_task)
 
 
 def config_diff(ours: dict[str, Any], theirs: dict[str, Any]) -> str:
@@ -154,11 +149,7 @@ class RobotEnv(PixelTaskEnv):
 
     # ---- gymnasium API -------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        gym_seed = seed
-        super(PixelTaskEnv, self).reset(seed=gym_seed)
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        self._t = 0
+        self._begin_episode(seed)
         end = time.monotonic() + self.cfg.reset_timeout_s + self.cfg.connect_timeout_s
         last: Exception | None = None
         while time.monotonic() < end:
@@ -215,10 +206,7 @@ class RobotEnv(PixelTaskEnv):
             success = False
         else:
             success = self._success()
-        reward = self.r_done if success else self.r_live
-        terminated = success and not self.fixed_length
-        truncated = (not terminated) and (truncated_fault or self._t >= self.max_steps)
-        self._episode_success = self._episode_success or success
+        reward, terminated, truncated = self._outcome(success, cut=truncated_fault)
         info = self._info(success, fault)
         info["robot"].update({"status": status or "error", "latency_ms": latency_ms})
         info["metrics"] = {"robot/latency_ms": latency_ms, "robot/fault": float(bool(fault))}
@@ -324,7 +312,7 @@ class RobotEnv(PixelTaskEnv):
                     "(a real robot): choose a pixel detector preset"
                 )
             return bool(s)
-        return bool(self._detector(self._obs))
+        return bool(self._detector(self._obs)[0])
 
     def _info(self, success: bool, fault: str) -> dict[str, Any]:
         pose = np.asarray(self._state.get("pose", np.zeros(7)), dtype=np.float64)
@@ -356,5 +344,4 @@ def _make_detector(name: str):
         raise LatentnnError(
             f"unknown robot.success {name!r}: 'server' or one of {', '.join(detectors.PRESETS)}"
         )
-    preset = detectors.PRESETS[name]
-    return lambda obs: detectors.detect(obs, preset)[0]
+    return detectors.PixelSuccessDetector(name)

@@ -167,6 +167,17 @@ def make_reply(
     }
 
 
+def shared_config(limits: dict[str, Any], image_size: int, sim: str) -> dict[str, Any]:
+    """The settings client and server must agree on (both build it with this; its hash
+    is compared in ``hello``): the safety limits, the image size, the simulated task."""
+    return {
+        "protocol": PROTOCOL_VERSION,
+        "limits": limits,
+        "image_size": int(image_size),
+        "sim": sim,
+    }
+
+
 def config_hash(config: dict[str, Any]) -> str:
     """Short hash of the settings both ends must agree on (safety box, images)."""
     text = json.dumps(config, sort_keys=True, default=float)

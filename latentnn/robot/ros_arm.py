@@ -157,7 +157,7 @@ class RosArm(Arm):
         from std_msgs.msg import Empty, Float64
 
         self.cfg, self.limits = cfg, limits
-        self.config = {"image_size": int(cfg.image_size), "sim": ""}  # as robot_config_dict
+        self.config = {"image_size": int(cfg.image_size), "sim": ""}  # protocol.shared_config
         self.home = checked_home(cfg, limits)
         if len(cfg.camera_topics) != 2 or not all(cfg.camera_topics):
             raise LatentnnError(f"--camera-topics needs two topics, got {cfg.camera_topics}")
@@ -364,14 +364,11 @@ class RosArm(Arm):
         end = time.monotonic() + self.cfg.reset_timeout_s
         cmd = self._commanded if self._commanded is not None else self._fresh_pose()
         while True:
-            step, _ = clamp_pose(self.home, cmd, self.limits)
+            step, clipped = clamp_pose(self.home, cmd, self.limits)
             self._publish(step)
             cmd = step
             self._wait_tracked(step, end)
-            if (
-                np.max(np.abs(step[:3] - self.home[:3])) < 1e-9
-                and quat_angle(step[3:], self.home[3:]) < 1e-6
-            ):
+            if not clipped:  # this step was home itself
                 return
 
     def _wait_tracked(self, target: np.ndarray, end: float) -> None:

@@ -63,6 +63,7 @@ install them into the venv too (``pip install rospkg catkin_pkg``).
 from __future__ import annotations
 
 import argparse
+from dataclasses import fields
 
 from latentnn.errors import LatentnnError
 from latentnn.robot.ros_arm import (
@@ -131,27 +132,11 @@ def config_from(args: argparse.Namespace) -> RosBridgeConfig:
         raise LatentnnError(
             f"--camera-topics needs two topics 'TOPIC0,TOPIC1', got {args.camera_topics!r}"
         )
+    # every other flag is named after its field (add_ros_arguments)
+    special = {"camera_topics": topics, "home_pose": tuple(parse_pose(args.home_pose))}
     return RosBridgeConfig(
-        camera_topics=topics,
-        equilibrium_topic=args.equilibrium_topic,
-        state_topic=args.state_topic,
-        frame_id=args.frame_id,
-        home_pose=tuple(parse_pose(args.home_pose)),
-        franka=args.franka,
-        gripper_action_ns=args.gripper_action_ns,
-        gripper_command_topic=args.gripper_command_topic,
-        gripper_state_topic=args.gripper_state_topic,
-        grasp_force_n=args.grasp_force_n,
-        recover_topic=args.recover_topic,
-        gains_node=args.gains_node,
-        image_size=args.image_size,
-        ros_timeout_s=args.ros_timeout_s,
-        state_max_age_s=args.state_max_age_s,
-        camera_max_age_s=args.camera_max_age_s,
-        settle_s=args.settle_s,
-        reset_timeout_s=args.reset_timeout_s,
-        track_tol_m=args.track_tol_m,
-        track_tol_rad=args.track_tol_rad,
+        **special,
+        **{f.name: getattr(args, f.name) for f in fields(RosBridgeConfig) if f.name not in special},
     )
 
 

@@ -118,11 +118,7 @@ class RobotServer:
         self.session_timeout_s = float(session_timeout_s)
         self.faults = faults or FaultConfig()
         self.log = log or (lambda line: None)
-        self.config = {
-            "protocol": protocol.PROTOCOL_VERSION,
-            "limits": limits.as_dict(),
-            **arm.config,
-        }
+        self.config = protocol.shared_config(limits.as_dict(), **arm.config)
         self.config_hash = protocol.config_hash(self.config)
         self.gripper = GripperDebounce(min_interval_s=gripper_debounce_s)
         self.stats: Counter[str] = Counter()
@@ -135,7 +131,6 @@ class RobotServer:
         self._last_sent: np.ndarray | None = None  # last pose given to the arm
         self._hold_at: float | None = None  # monotonic time the watchdog holds the arm
         self._blocked = ""  # "reflex" or "stop": moves refused until recover
-        self.bound_port: int | None = None
 
     # ---- socket ------------------------------------------------------------------
     def _bind(self, timeout_s: float = 5.0) -> None:
@@ -161,7 +156,6 @@ class RobotServer:
                     ) from exc
                 time.sleep(0.05)
                 continue
-            self.bound_port = int(self.address.rsplit(":", 1)[1])
             self._sock = sock
             return
 
@@ -273,7 +267,6 @@ class RobotServer:
                 error="say hello first (no session, or the server restarted)",
             )
         else:
-            self._owner_seen = time.monotonic()
             try:
                 self._command(cmd, args, answer)
             except BadRequest as exc:
@@ -289,7 +282,8 @@ class RobotServer:
                 self._hold_at = None
                 self.log(f"robot-server: {cmd} failed ({type(exc).__name__}: {exc}); arm holds")
                 answer("error", code="internal", error=f"{type(exc).__name__}: {exc}")
-            # a long command (a reset drives home for seconds) is not silence
+            # seen when its command is done: a long one (a reset drives home for seconds)
+            # is not silence
             self._owner_seen = time.monotonic()
         if self.faults.restart_every and self.stats["requests"] % self.faults.restart_every == 0:
             self._restart()
