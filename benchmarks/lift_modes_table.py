@@ -55,8 +55,10 @@ def main() -> None:
             f"{first if first is not None else '-'} | {c['elapsed'] / 60:.1f} | "
             f"{c['step'] / max(c['elapsed'], 1e-9):.2f} |"
         )
-    print("| mode | seed | env steps | success at 5k | at 10k | first eval >= 0.8 | "
-          "minutes | env steps/s |")
+    print(
+        "| mode | seed | env steps | success at 5k | at 10k | first eval >= 0.8 | "
+        "minutes | env steps/s |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     print("\n".join(rows))
     print()
