@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 
 def column(path: Path, key: str) -> list[float]:
@@ -25,8 +26,9 @@ def main() -> None:
     root, command = Path(sys.argv[1]), sys.argv[2]
     out = Path(sys.argv[3]) if len(sys.argv) > 3 else Path("benchmarks/results/robot_sim")
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for run in sorted(root.glob("*/seed*")):
+    rows, methods = [], set()
+    for run in sorted(p for p in root.glob("*/seed*") if p.is_dir()):
+        methods.add(yaml.safe_load((run / "config.yaml").read_text())["train"]["method"])
         lat = column(run / "robot.csv", "robot/latency_ms")
         ups = column(run / "train.csv", "time/updates_per_step")
         sps = column(run / "train.csv", "time/steps_per_sec")
@@ -40,10 +42,11 @@ def main() -> None:
             f"| {run.parent.name} | {run.name} | {lat_ms} | {np.mean(ups):.2f} | "
             f"{np.median(sps):.2f} | {fault_rate} | {evals} |"
         )
+    method = ", ".join(sorted(methods))
     md = [
         f"# Lift through the robot server vs in-process ({time.strftime('%Y-%m-%d')})",
         "",
-        f"Command: `{command}`. Async mode, cpu preset, rad+is+vc, 5 scripted demos.",
+        f"Command: `{command}`. Async mode, cpu preset, {method}, 5 scripted demos.",
         "Latency: median over logging windows of the mean step time of `RobotEnv` (request",
         "+ reply, recoveries included). Updates per step and env steps/s: means / medians of",
         "the logging windows (`time/updates_per_step`, `time/steps_per_sec`).",

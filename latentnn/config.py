@@ -17,7 +17,7 @@ from latentnn.errors import LatentnnError
 #: the paper's ablation ladder (the default grid of sweeps and benchmarks)
 LADDER = ("rad", "rad+is", "rad+is+vc", "full")
 #: the ladder and the paper's baselines
-METHODS = (*LADDER, "coder")
+METHODS = (*LADDER, "coder", "modem")
 # p_d per task (paper appendix, Table "p_d"); tasks not listed use 0.15
 DEMO_FRACTION = {
     "lift": 0.15,
@@ -110,6 +110,75 @@ class CoderConfig:
 
 
 @dataclass
+class ModemConfig:
+    """Method ``modem``: TD-MPC with MoDem's three phases (``latentnn/agent/modem.py``).
+
+    Defaults are MoDem's (its released config, Meta-World suite, where one was given);
+    ``cpu`` preset sizes are ours."""
+
+    latent_dim: int = 50
+    """Dimension of the world model's latent state z."""
+    mlp_dim: int = 512
+    """Width of the dynamics, reward, value and policy MLPs."""
+    encoder_channels: int = 32
+    """Conv channels of the image encoder (our RL encoder's layers, Linear to z)."""
+    horizon: int = 5
+    """Steps of a training sequence and the longest planning horizon."""
+    horizon_ramp_steps: int = 25_000
+    """The planning horizon grows linearly from 1 to ``horizon`` over these env steps."""
+    iterations: int = 4
+    """MPPI iterations per planning call (Meta-World: 4; DMControl: 6; Adroit: 8)."""
+    num_samples: int = 512
+    """Action sequences sampled from the planner's Gaussian per iteration."""
+    num_elites: int = 64
+    """Best sequences that refit the Gaussian."""
+    mixture_coef: float = 0.05
+    """Fraction of extra sequences rolled out by the policy prior (0.05 x 512 = 25)."""
+    temperature: float = 0.5
+    """Softmax temperature of the elites' value weights."""
+    momentum: float = 0.1
+    """Weight of the previous mean when the Gaussian is refit."""
+    min_std: float = 0.05
+    """Floor of the planner's std and the policy prior's noise."""
+    std_start: float = 0.1
+    """Planner std floor at the start of interaction; decays linearly to ``min_std``."""
+    std_decay_steps: int = 12_500
+    """Env steps over which the std floor decays."""
+    lr: float = 3e-4
+    """Adam learning rate (world model, policy prior, BC)."""
+    batch_size: int = 256
+    """Sequences per update (sets replay.batch_size for this method)."""
+    consistency_coef: float = 2.0
+    """Weight of the latent-consistency loss."""
+    reward_coef: float = 0.5
+    """Weight of the reward-prediction loss."""
+    value_coef: float = 0.1
+    """Weight of the TD loss."""
+    rho: float = 0.5
+    """Per-step decay of the loss weights along a sequence."""
+    grad_clip: float = 10.0
+    """Gradient-norm clip."""
+    tau: float = 0.01
+    """Polyak rate of the target network, updated every 2nd update."""
+    reward_scale: float = 0.01
+    """Rewards are multiplied by this in the world model (r_done 100 -> 1, MoDem's
+    success-reward scale), so the MPPI temperature keeps its meaning."""
+    bc_updates: int = 0
+    """Phase 1: behaviour-cloning updates of encoder + policy prior on the demos;
+    0 = MoDem's 2 x (demo steps)."""
+    seed_steps: int = 5000
+    """Phase 2: env steps acted by the BC prior (no planning, no updates); then as many
+    world-model updates at once (sets train.update_after and train.update_burst)."""
+    demo_start: float = 0.5
+    """Phase 3: fraction of each batch drawn from the demos, at the start of interaction
+    (Meta-World: 0.5; DMControl and Adroit: 0.75) ..."""
+    demo_end: float = 0.25
+    """... decaying linearly to this ..."""
+    demo_decay_steps: int = 50_000
+    """... over these env steps (sets replay.demo_fraction and its schedule)."""
+
+
+@dataclass
 class AgentConfig:
     encoder_channels: int = 32
     """Conv channels of the RL encoder (4 layers, 3x3, stride 2, LayerNorm + ReLU)."""
@@ -174,9 +243,21 @@ class ReplayConfig:
     demo_fraction: float = -1.0
     """p_d: at least ceil(p_d * b) demo transitions per batch; -1 = task default; set
     to 0 by --method rad."""
+    demo_fraction_end: float = -1.0
+    """p_d decays linearly from demo_fraction to this over demo_decay_steps env steps;
+    -1 = constant p_d (the paper's)."""
+    demo_decay_steps: int = 0
+    """Env steps of the p_d decay (with demo_fraction_end)."""
     n_step: int = 1
     """n-step TD targets for SAC (DrQ-v2 uses 3): the -1 per step reaches a value n times
     faster. 1 = the paper's. Not with method full (its bonus is per transition)."""
+
+    def demo_fraction_at(self, step: int) -> float:
+        """p_d at env step ``step`` (the decay schedule, when one is set)."""
+        if self.demo_fraction_end < 0:
+            return self.demo_fraction
+        frac = min(1.0, step / self.demo_decay_steps) if self.demo_decay_steps else 1.0
+        return self.demo_fraction + frac * (self.demo_fraction_end - self.demo_fraction)
 
 
 @dataclass
@@ -290,6 +371,9 @@ class TrainConfig:
     robot). Fractions accumulate (0.5 = one update every 2nd step)."""
     update_after: int = 0
     """Env steps before the first SAC update."""
+    update_burst: bool = False
+    """At update_after, owe the updates of the steps before it at once (MoDem's world-model
+    pre-training on its seeding data); otherwise they are never owed."""
     eval_every: int = 10
     """Evaluate every this many training episodes."""
     num_eval_episodes: int = 10
@@ -330,6 +414,7 @@ class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     coder: CoderConfig = field(default_factory=CoderConfig)
+    modem: ModemConfig = field(default_factory=ModemConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     latent: LatentConfig = field(default_factory=LatentConfig)
@@ -361,6 +446,16 @@ PRESETS: dict[str, dict[str, Any]] = {
         "latent.model_every": 5000,
         "latent.max_updates": 1000,
         "replay.capacity": 100_000,
+        # modem: MoDem's schedules were set for 100k-step budgets; ours here are 10-20k,
+        # so its seeding and decays are 5x shorter; planning at half width (~1/8 the cost)
+        "modem.mlp_dim": 256,
+        "modem.num_samples": 256,
+        "modem.num_elites": 32,
+        "modem.batch_size": 128,
+        "modem.seed_steps": 1000,
+        "modem.horizon_ramp_steps": 5000,
+        "modem.std_decay_steps": 2500,
+        "modem.demo_decay_steps": 10_000,
     },
     "debug": {
         "env.image_size": 32,
@@ -389,7 +484,26 @@ PRESETS: dict[str, dict[str, Any]] = {
         # bf16 and a second thread cost more than they save on nets this small
         "train.fast_cpu": False,
         "train.num_threads": 1,
+        "modem.latent_dim": 8,
+        "modem.mlp_dim": 32,
+        "modem.encoder_channels": 8,
+        "modem.num_samples": 32,
+        "modem.num_elites": 8,
+        "modem.iterations": 2,
+        "modem.batch_size": 16,
+        "modem.seed_steps": 40,
+        "modem.bc_updates": 20,
+        "modem.horizon_ramp_steps": 100,
+        "modem.std_decay_steps": 100,
+        "modem.demo_decay_steps": 200,
     },
+}
+
+# Defaults a method brings, applied after the preset and recipe and before explicit
+# overrides (a flag always wins).
+METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
+    # the paper ran MoDem (and DreamerV2) with fixed-length episodes
+    "modem": {"env.fixed_length": True},
 }
 
 
@@ -455,7 +569,13 @@ def make_config(preset: str = "paper", overrides: dict[str, Any] | None = None) 
     recipe = str(merged.get("latent.recipe", cfg.latent.recipe))
     if recipe not in RECIPES:
         raise LatentnnError(f"unknown latent.recipe {recipe!r}: choose one of {', '.join(RECIPES)}")
-    for key, value in {**PRESETS[preset], **RECIPES[recipe], **(overrides or {})}.items():
+    method = str(merged.get("train.method", cfg.train.method))
+    for key, value in {
+        **PRESETS[preset],
+        **RECIPES[recipe],
+        **METHOD_DEFAULTS.get(method, {}),
+        **(overrides or {}),
+    }.items():
         set_dotted(cfg, key, value)
     return resolve(cfg)
 
@@ -478,6 +598,15 @@ def resolve(cfg: Config) -> Config:
     if t.method == "rad":
         r.demo_fraction = 0.0
     cfg.agent.value_clip = t.method in ("rad+is+vc", "full", "coder")
+    if t.method == "modem":
+        m = cfg.modem
+        r.batch_size = m.batch_size
+        r.demo_fraction, r.demo_fraction_end, r.demo_decay_steps = (
+            m.demo_start,
+            m.demo_end,
+            m.demo_decay_steps,
+        )
+        t.update_after, t.update_burst = m.seed_steps, True
     validate(cfg)
     return cfg
 
@@ -550,6 +679,25 @@ def validate(cfg: Config) -> None:
             "replay.n_step > 1 is not supported with method full: the exploration bonus is "
             "defined per transition (use n_step 1)"
         )
+    r = cfg.replay
+    if r.demo_fraction_end != -1.0 and not (0.0 <= r.demo_fraction_end <= 1.0):
+        raise LatentnnError(
+            f"replay.demo_fraction_end must be in [0, 1] or -1, got {r.demo_fraction_end}"
+        )
+    if r.demo_decay_steps < 0:
+        raise LatentnnError(f"replay.demo_decay_steps must be >= 0, got {r.demo_decay_steps}")
+    m = cfg.modem
+    if cfg.train.method == "modem":
+        if r.n_step != 1:
+            raise LatentnnError(
+                "replay.n_step is not used by method modem (its TD loss is "
+                "per step of a sequence): leave it at 1"
+            )
+        if not (1 <= m.num_elites <= m.num_samples and m.horizon >= 1 and m.iterations >= 1):
+            raise LatentnnError(
+                f"modem needs 1 <= num_elites <= num_samples, horizon >= 1, iterations >= 1; "
+                f"got {m.num_elites}, {m.num_samples}, {m.horizon}, {m.iterations}"
+            )
     if cfg.agent.encoder_chunk < 0:
         raise LatentnnError(f"agent.encoder_chunk must be >= 0, got {cfg.agent.encoder_chunk}")
     if cfg.train.mode not in ("sync", "async"):

@@ -50,6 +50,29 @@ class Batch:
     discount: torch.Tensor | None = None
 
 
+@dataclass
+class SeqBatch:
+    """A batch of sequences of ``H`` steps (world-model methods).
+
+    obs:        uint8   [H + 1, B, 6, H, W]  o_t ... o_{t+H}
+    action:     float32 [H, B, 7]
+    reward:     float32 [H, B]
+    terminated: float32 [H, B]  1 where o_{t+k+1} is a goal state (no bootstrap)
+    mask:       float32 [H, B]  1 where step k exists: the episode has neither ended
+                (stored end or truncation) nor terminated before it
+    is_demo:    bool    [B]
+    index:      int64   [B]     slot of o_t
+    """
+
+    obs: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    terminated: torch.Tensor
+    mask: torch.Tensor
+    is_demo: torch.Tensor
+    index: torch.Tensor
+
+
 class ReplayBuffer:
     def __init__(
         self,
@@ -203,12 +226,14 @@ class ReplayBuffer:
             discount=None if discount is None else put(discount),
         )
 
-    def sample_obs(
+    def sample_steps(
         self, batch_size: int, demo_fraction: float, rng: np.random.Generator
-    ) -> torch.Tensor:
-        """uint8 [B, 6, H, W]: the observations of a batch ``sample`` would draw, alone."""
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(uint8 [B, 6, H, W] observations, float32 [B, 7] actions) of a batch ``sample``
+        would draw, without their next frames."""
         slots = self.sample_slots(batch_size, demo_fraction, rng)
-        return torch.from_numpy(self.frames[slots]).to(self.device)
+        obs = torch.from_numpy(self.frames[slots]).to(self.device)
+        return obs, torch.from_numpy(self.actions[slots]).to(self.device)
 
     def gather_n_step(self, slots: np.ndarray, n: int, gamma: float) -> Batch:
         """Like ``gather``, with n-step returns: reward = sum_k gamma^k r_{t+k} over up to
@@ -236,6 +261,37 @@ class ReplayBuffer:
             ret.astype(np.float32),
             done.astype(np.float32),
             disc.astype(np.float32),
+        )
+
+    def gather_sequences(self, slots: np.ndarray, horizon: int) -> SeqBatch:
+        """Sequences of ``horizon`` steps from ``slots`` (each a slot with a transition).
+        Past an episode's last stored frame or a goal, steps are masked and their frames
+        repeat the last real one (demo and online segments never mix)."""
+        h, b = horizon, len(slots)
+        idx = np.empty((h + 1, b), dtype=np.int64)
+        mask = np.zeros((h, b), dtype=np.float32)
+        idx[0] = cur = slots
+        going = np.ones(b, dtype=bool)
+        for k in range(h):
+            going = going & self.valid[cur]
+            mask[k] = going
+            nxt = np.where(going, self._next_slot(cur), cur)
+            going = going & (self.terminated[cur] == 0)
+            idx[k + 1] = cur = nxt
+        steps = idx[:-1]
+        dev = self.device
+
+        def put(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
+
+        return SeqBatch(
+            obs=put(self.frames[idx]),
+            action=put(self.actions[steps] * mask[..., None]),
+            reward=put(self.rewards[steps] * mask),
+            terminated=put(self.terminated[steps] * mask),
+            mask=put(mask),
+            is_demo=put(slots < self.num_demo_slots),
+            index=put(slots.astype(np.int64)),
         )
 
     def sample(

@@ -15,7 +15,7 @@ import torch
 import yaml
 
 from latentnn.checkpoint import find_checkpoint, load_state
-from latentnn.config import Config, from_dict, to_dict, use_exploration, value_bounds
+from latentnn.config import Config, from_dict, strides, to_dict, use_exploration, value_bounds
 from latentnn.errors import LatentnnError
 from latentnn.logger import Logger
 from latentnn.replay import ReplayBuffer
@@ -132,9 +132,33 @@ def build_model_stage(cfg: Config, demos, obs_shape, runtime: Runtime):
     return LatentStage(cfg, demos, obs_shape, runtime)
 
 
-def make_agent(cfg: Config, obs_shape, action_dim: int, runtime: Runtime, reward_hook=None):
-    """The SAC agent of a run (value clipping per method, the runtime's fast path)."""
+def make_agent(
+    cfg: Config,
+    obs_shape,
+    action_dim: int,
+    runtime: Runtime,
+    reward_hook=None,
+    num_demo_steps: int = 0,
+):
+    """The agent of a run (SAC with value clipping per method, or ``modem``'s world
+    model), on the runtime's fast path."""
     from latentnn.agent.sac import SACAgent, identity_reward
+
+    if cfg.train.method == "modem":
+        from latentnn.agent.modem import ModemAgent
+
+        return ModemAgent(
+            cfg.modem,
+            obs_shape,
+            action_dim,
+            cfg.env.crop_size,
+            strides(cfg.agent.encoder_strides),
+            cfg.agent.gamma,
+            runtime.device,
+            autocast_dtype=runtime.autocast_dtype,
+            channels_last=runtime.channels_last,
+            num_demo_steps=num_demo_steps,
+        )
 
     cls, extra = SACAgent, {}
     if cfg.train.method == "coder":
@@ -199,7 +223,12 @@ def build_trainer(
         build_model_stage(cfg, demos, obs_shape, runtime) if use_exploration(cfg) else None
     )
     agent = make_agent(
-        cfg, obs_shape, action_dim, runtime, model_stage.reward if model_stage else None
+        cfg,
+        obs_shape,
+        action_dim,
+        runtime,
+        model_stage.reward if model_stage else None,
+        buffer.num_demo_transitions,
     )
     logger = Logger(run_dir, cfg.train.steps, progress=progress)
     if cfg.train.mode == "async":

@@ -33,6 +33,8 @@ class Agent(Protocol):
     pretrain_progress: tuple[int, int]  # (done, total) pre-training updates before RL
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
+    def begin_episode(self) -> None: ...
+    def acting_modules(self) -> dict[str, torch.nn.Module]: ...
     def update(self, batch: Any, step: int) -> dict[str, float]: ...
     def state_dict(self) -> dict: ...
     def load_state_dict(self, state: dict) -> None: ...
@@ -101,6 +103,7 @@ def evaluate(
         if should_stop is not None and should_stop():
             return None
         obs, info = env.reset(seed=seed + i)
+        agent.begin_episode()
         done, ret, n = False, 0.0, 0
         if video_path is not None and i == 0:
             frames.append(env.render())
@@ -258,18 +261,24 @@ class Trainer:
         """SAC updates the run should have done by now: updates_per_step x the env steps
         after ``update_after`` (less the steps acted during async model phases)."""
         t_cfg = self.cfg.train
-        steps = max(0, self.counters.step - t_cfg.update_after - self.counters.unowed_steps)
-        return math.floor(steps * t_cfg.updates_per_step + 1e-9)
+        steps = self.counters.step - self.counters.unowed_steps
+        if not (t_cfg.update_burst and self.counters.step >= t_cfg.update_after):
+            steps -= t_cfg.update_after
+        return math.floor(max(0, steps) * t_cfg.updates_per_step + 1e-9)
 
     def updates_owed(self) -> int:
         return max(0, self.update_target() - self.agent.num_updates)
 
     def _update(self) -> None:
-        r = self.cfg.replay
-        batch = self.buffer.sample(
-            r.batch_size, r.demo_fraction, self.rng, r.n_step, self.cfg.agent.gamma
-        )
-        for k, v in self.agent.update(batch, self.counters.step).items():
+        r, step = self.cfg.replay, self.counters.step
+        frac = r.demo_fraction_at(step)
+        horizon = getattr(self.agent, "sequence_horizon", 0)
+        if horizon:  # a world model learns from sequences
+            slots = self.buffer.sample_slots(r.batch_size, frac, self.rng)
+            batch = self.buffer.gather_sequences(slots, horizon)
+        else:
+            batch = self.buffer.sample(r.batch_size, frac, self.rng, r.n_step, self.cfg.agent.gamma)
+        for k, v in self.agent.update(batch, step).items():
             self._acc[k if "/" in k else f"train/{k}"].append(v)
 
     def _record_env_metrics(self, metrics: dict[str, float] | None) -> None:
@@ -286,6 +295,7 @@ class Trainer:
     def _start_episode(self) -> np.ndarray:
         seed = self.cfg.train.seed * 100_003 + self.counters.episode
         obs, _ = self.env.reset(seed=seed)
+        self.agent.begin_episode()
         self.buffer.start_episode(obs)
         return obs
 
@@ -293,21 +303,22 @@ class Trainer:
         return self._stop is not None and self._stop.signum is not None
 
     def _maybe_pretrain(self) -> None:
-        """An agent's pre-training on the demonstrations before RL (``coder``), once."""
+        """An agent's pre-training on the demonstrations before RL (``coder``: its
+        encoder; ``modem``: behaviour cloning), once."""
         done, total = self.agent.pretrain_progress
         if done >= total or not self.buffer.num_demo_transitions:
             return
-        bar = self.logger.sub_bar(total, "pre-training encoder", unit="upd")
+        bar = self.logger.sub_bar(total, f"pre-training ({self.cfg.train.method})", unit="upd")
         bar.update(done)
         t0 = time.perf_counter()
 
         def progress(done: int, metrics: dict[str, float]) -> None:
             bar.update(1)
-            if done % 50 == 0:
-                bar.set_postfix(loss=f"{metrics['coder/contrastive_loss']:.3f}")
+            if done % 50 == 0 and metrics:
+                bar.set_postfix(loss=f"{next(iter(metrics.values())):.3f}")
 
         metrics = self.agent.pretrain(
-            lambda n, rng: self.buffer.sample_obs(n, 1.0, rng),
+            lambda n, rng: self.buffer.sample_steps(n, 1.0, rng),
             self.rng,
             progress,
             self._stop_requested,
@@ -315,7 +326,7 @@ class Trainer:
         bar.close()
         self.logger.log(
             {
-                **{k.replace("coder/", "pretrain/"): v for k, v in metrics.items()},
+                **{f"pretrain/{k.partition('/')[2]}": v for k, v in metrics.items()},
                 "pretrain/updates": float(self.agent.pretrain_progress[0]),
                 "pretrain/seconds": time.perf_counter() - t0,
             },

@@ -17,7 +17,7 @@ ARGV = [
     "bench",
     "--quick",
     "--only",
-    "env,sac,replay,explore,loop",
+    "env,sac,replay,explore,loop,modem",
     "--tasks",
     "fake",
     "--image-sizes",
@@ -55,7 +55,7 @@ def test_csv_columns_and_sections(bench):
     )  # fmt: skip
     # the sections in --only order, latent left out
     assert list(dict.fromkeys(r["section"] for r in rows)) == [
-        "env", "sac", "replay", "explore", "loop"
+        "env", "sac", "replay", "explore", "loop", "modem"
     ]  # fmt: skip
     # env: fake at 32 px, 1 and 2 cameras (no rendering switches)
     assert [r["setting"] for r in _rows(rows, "env")] == [
@@ -78,6 +78,16 @@ def test_csv_columns_and_sections(bench):
     assert [r["name"] for r in loop] == [*LADDER, "full"]
     assert loop[-1]["setting"].endswith("initial model fit") and loop[-1]["unit"] == "s"
     assert {r["unit"] for r in loop[:-1]} == {"env steps/s"}
+    # modem: an update and a planning call per compute path, at the debug sizes
+    modem = _rows(rows, "modem")
+    assert [(r["name"], r["unit"]) for r in modem] == [
+        ("debug update", "updates/s"), ("debug plan", "plans/s")
+    ] * 2  # fmt: skip
+    m = make_config("debug", {"train.method": "modem"}).modem
+    assert modem[0]["setting"] == f"cpu fp32, {m.batch_size} x {m.horizon} steps, 32px"
+    assert modem[1]["setting"].endswith(
+        f"{m.iterations} iterations x {m.num_samples} samples, horizon {m.horizon}"
+    )
 
 
 def test_figures_are_positive_and_ordered(bench):
@@ -106,9 +116,9 @@ def test_markdown_has_command_and_machine(bench):
     md = open(f"{out}.md").read()
     assert "latentnn " + " ".join(ARGV) in md
     assert "torch" in md and "cores:" in md and "date:" in md
-    for section in ("env", "sac", "replay", "explore", "loop"):
+    for section in ("env", "sac", "replay", "explore", "loop", "modem"):
         assert f"## {section}" in md
-    assert md.count("\n| ") == len(rows) + 5  # a header row per section
+    assert md.count("\n| ") == len(rows) + 6  # a header row per section
 
 
 def test_bad_section_is_one_clear_error():

@@ -52,7 +52,7 @@ def test_pretraining_moves_the_encoder_and_counts_its_updates():
     key_before = [p.detach().clone() for p in agent.key_encoder.parameters()]
     seen = []
     agent.pretrain(
-        lambda n, rng: buf.sample(n, 1.0, rng).obs,
+        lambda n, rng: buf.sample_steps(n, 1.0, rng),
         np.random.default_rng(0),
         lambda done, m: seen.append(done),
     )
@@ -60,7 +60,7 @@ def test_pretraining_moves_the_encoder_and_counts_its_updates():
     assert any(not torch.equal(a, b) for a, b in zip(before, agent.encoder.parameters()))
     assert any(not torch.equal(a, b) for a, b in zip(key_before, agent.key_encoder.parameters()))
     assert agent.num_updates == 0  # no SAC update yet
-    agent.pretrain(lambda n, rng: buf.sample(n, 1.0, rng).obs, np.random.default_rng(0))
+    agent.pretrain(lambda n, rng: buf.sample_steps(n, 1.0, rng), np.random.default_rng(0))
     assert agent.pretrain_done == 15  # done: nothing more
 
 

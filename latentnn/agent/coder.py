@@ -65,20 +65,21 @@ class CoderAgent(SACAgent):
     # ---- pre-training on demonstrations -----------------------------------------------
     def pretrain(
         self,
-        sample_demo_obs: Callable[[int, np.random.Generator], torch.Tensor],
+        sample_demos: Callable[[int, np.random.Generator], tuple[torch.Tensor, torch.Tensor]],
         rng: np.random.Generator,
         progress: Callable[[int, dict[str, float]], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
     ) -> dict[str, float]:
         """Up to ``coder.pretrain_updates`` InfoNCE updates on demo observations
-        (``sample_demo_obs(batch_size, rng)`` -> uint8 [B, 6, H, W]). Resumable: it counts
+        (``sample_demos(batch_size, rng)`` -> (uint8 [B, 6, H, W], actions): the
+        observations are used). Resumable: it counts
         what is done (``pretrain_done``, checkpointed). Returns the last metrics."""
         metrics: dict[str, float] = {}
         batch = self.coder.batch_size
         while self.pretrain_done < self.coder.pretrain_updates:
             if should_stop is not None and should_stop():
                 break
-            metrics = self.contrastive_update(sample_demo_obs(batch, rng))
+            metrics = self.contrastive_update(sample_demos(batch, rng)[0])
             self._follow_key()
             self.pretrain_done += 1
             if progress is not None:

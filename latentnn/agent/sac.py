@@ -121,6 +121,13 @@ class SACAgent:
     #: pre-training updates before RL: (done, total); plain SAC has none (CoderAgent does)
     pretrain_progress: tuple[int, int] = (0, 0)
 
+    def acting_modules(self) -> dict[str, torch.nn.Module]:
+        """The networks an async actor needs (their weights go to it after updates)."""
+        return {"encoder": self.encoder, "actor": self.actor}
+
+    def begin_episode(self) -> None:
+        """Called at every episode start; SAC keeps no per-episode state."""
+
     @property
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp()

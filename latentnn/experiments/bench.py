@@ -9,6 +9,7 @@ appends a line to ``notes`` for anything it had to skip:
   explore  ms per batch of the exploration reward vs the number of demo states
   replay   replay bytes per transition and GiB per 100k transitions
   loop     the whole training loop's env steps/s per method (``build_trainer``)
+  modem    method modem: world-model updates/s and planning calls/s per preset
 
 Timing helpers come from the one-off scripts in ``benchmarks/`` (loaded by path:
 that folder is not a package).
@@ -64,6 +65,9 @@ SECTION_DOCS = {
     "cached (the steady state of a model phase).",
     "replay": "`ReplayBuffer.bytes_per_transition()`: one frame (6 x H x W bytes) plus action, "
     "reward, terminated and valid; each episode stores one extra frame.",
+    "modem": "`ModemAgent.update` on a random batch of the preset's sequences (modem "
+    "batch size x horizon steps), and one `act` = one MPPI planning call at the longest "
+    "horizon (iterations x (samples + prior rollouts) model rollouts).",
     "loop": "`build_trainer(...).run()` with evaluation and periodic checkpoints off; the rate "
     "counts from the end of the first latent-model fit (method `full`) to the last env step. "
     "`initial model fit` is that first fit alone.",
@@ -408,6 +412,72 @@ def bench_loop(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
                 yield Figure.of("loop", method, f"{setting}, initial model fit", fits, "s")
 
 
+# ---- modem ------------------------------------------------------------------------
+def random_sequences(batch_size: int, horizon: int, image_size: int, device: torch.device):
+    """A SeqBatch of random frames, actions and rewards, every step present."""
+    from latentnn.replay import SeqBatch
+
+    g = torch.Generator().manual_seed(0)
+    h, b = horizon, batch_size
+    frames = torch.randint(
+        0, 256, (h + 1, b, 6, image_size, image_size), dtype=torch.uint8, generator=g
+    )
+    batch = SeqBatch(
+        obs=frames,
+        action=torch.rand(h, b, ACTION_DIM, generator=g) * 2 - 1,
+        reward=-torch.ones(h, b),
+        terminated=torch.zeros(h, b),
+        mask=torch.ones(h, b),
+        is_demo=torch.zeros(b, dtype=torch.bool),
+        index=torch.arange(b),
+    )
+    return replace(batch, **{k: v.to(device) for k, v in vars(batch).items()})
+
+
+def bench_modem(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
+    from latentnn.agent.modem import ModemAgent
+    from latentnn.config import strides
+
+    for preset in s.presets:
+        cfg = make_config(preset, {"env.task": "fake", "train.method": "modem"})
+        m, size = cfg.modem, cfg.env.image_size
+        for device, fast in compute_paths(notes):
+            torch.manual_seed(0)
+            agent = ModemAgent(
+                m,
+                (6, size, size),
+                ACTION_DIM,
+                cfg.env.crop_size,
+                strides(cfg.agent.encoder_strides),
+                cfg.agent.gamma,
+                device,
+                autocast_dtype=torch.bfloat16 if fast else None,
+                channels_last=fast,
+            )
+            batch = random_sequences(m.batch_size, m.horizon, size, device)
+            n = s.updates_per_repeat
+
+            def updates(agent=agent, batch=batch, n=n) -> None:
+                for _ in range(n):
+                    agent.update(batch, 10**9)  # past every schedule: the longest horizon
+
+            ms = timeit(_synced(updates, device), s.repeats, warmup=2)
+            path = _path_name(device, fast)
+            setting = f"{path}, {m.batch_size} x {m.horizon} steps, {size}px"
+            yield Figure.rate("modem", f"{preset} update", setting, ms, n, "updates/s", s.repeats)
+            obs = np.zeros((6, size, size), dtype=np.uint8)
+
+            def acts(agent=agent, obs=obs, n=n) -> None:
+                for _ in range(n):
+                    agent.act(obs)
+
+            ms = timeit(_synced(acts, device), s.repeats, warmup=2)
+            setting = (
+                f"{path}, {m.iterations} iterations x {m.num_samples} samples, horizon {m.horizon}"
+            )
+            yield Figure.rate("modem", f"{preset} plan", setting, ms, n, "plans/s", s.repeats)
+
+
 SECTION_FUNCS = {
     "env": bench_env,
     "sac": bench_sac,
@@ -415,6 +485,7 @@ SECTION_FUNCS = {
     "explore": bench_explore,
     "replay": bench_replay,
     "loop": bench_loop,
+    "modem": bench_modem,
 }
 
 

@@ -110,7 +110,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     # the actor only acts (batch 1): compiling its encoder would cost ~45 s for nothing
     acting = replace(cfg, agent=replace(cfg.agent, compile=False))
     agent = make_agent(acting, env.observation_space.shape, env.action_space.shape[0], runtime)
-    nets = {"encoder": agent.encoder, "actor": agent.actor}
+    nets = agent.acting_modules()
     torch.manual_seed(t_cfg.seed * 1_000_003 + spec.start_step)
     rng = np.random.default_rng([t_cfg.seed, spec.start_step])
     version = ch.board.pull(nets, -1)
@@ -118,6 +118,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
 
     def reset() -> np.ndarray:
         obs, _ = env.reset(seed=t_cfg.seed * 100_003 + episode)
+        agent.begin_episode()
         send(("reset", obs))
         return obs
 

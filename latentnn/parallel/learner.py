@@ -90,7 +90,7 @@ class AsyncTrainer(Trainer):
         """The weight board, the channels and the actor process."""
         c, cfg = self.counters, self.cfg
         ctx = torch.multiprocessing.get_context("spawn")
-        self._nets = {"encoder": self.agent.encoder, "actor": self.agent.actor}
+        self._nets = self.agent.acting_modules()
         board = WeightBoard(self._nets, ctx)
         board.publish(self._nets, self.agent.num_updates)
         self._ch = Channels(

@@ -1,0 +1,216 @@
+"""Method ``modem``: sequence batches, the p_d schedule and the update burst it relies on;
+the planner's actions; behaviour cloning fits the demos; the world-model loss falls;
+training changes the parameters, reaches the fake env's goal, and resumes (sync and
+async)."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from latentnn.checkpoint import find_checkpoint, load_state
+from latentnn.cli import main
+from latentnn.config import make_config
+from latentnn.demos.episode import Episode
+from latentnn.replay import ReplayBuffer
+
+from .helpers import fake_buffer, train_args
+
+
+def modem_config(**overrides):
+    return make_config("debug", {"env.task": "fake", "train.method": "modem", **overrides})
+
+
+def modem_agent(cfg, num_demo_steps=0, seed=0):
+    from latentnn.run import make_agent
+    from latentnn.runtime import make_runtime
+
+    torch.manual_seed(seed)
+    s = cfg.env.image_size
+    return make_agent(cfg, (6, s, s), 7, make_runtime(cfg.train), num_demo_steps=num_demo_steps)
+
+
+def tiny_buffer() -> ReplayBuffer:
+    """One 3-step demo ending at the goal, then online episodes of 4 (truncated) and 2
+    steps (the newest, still open), frames numbered by their pixel value."""
+    frame = lambda v: np.full((6, 4, 4), v, dtype=np.uint8)  # noqa: E731
+    demo = Episode(
+        obs=np.stack([frame(v) for v in (1, 2, 3, 4)]),
+        actions=np.ones((3, 7), np.float32),
+        rewards=np.array([-1, -1, 100], np.float32),
+        terminated=np.array([0, 0, 1], bool),
+        states=np.zeros((4, 1)),
+    )
+    buf = ReplayBuffer((6, 4, 4), 7, 50, [demo])
+    buf.start_episode(frame(10))
+    for v in (11, 12, 13, 14):
+        buf.add(np.full(7, v, np.float32), -1.0, frame(v), False)
+    buf.start_episode(frame(20))
+    for v in (21, 22):
+        buf.add(np.full(7, v, np.float32), -1.0, frame(v), False)
+    return buf
+
+
+def test_sequences_stop_at_a_goal_and_at_an_episodes_last_frame():
+    buf = tiny_buffer()
+    demo0, online2, newest = 0, buf.num_demo_slots + 2, buf.num_demo_slots + 6
+    b = buf.gather_sequences(np.array([demo0, online2, newest]), horizon=3)
+    frames = b.obs[:, :, 0, 0, 0].T.tolist()
+    # demo: three steps, the last reaches the goal; online: 12 -> 13 -> 14 then the
+    # truncated end (masked, frame repeated); newest: 21 -> 22, then nothing stored yet
+    assert frames == [[1, 2, 3, 4], [12, 13, 14, 14], [21, 22, 22, 22]]
+    assert b.mask.T.tolist() == [[1, 1, 1], [1, 1, 0], [1, 0, 0]]
+    assert b.terminated.T.tolist() == [[0, 0, 1], [0, 0, 0], [0, 0, 0]]
+    assert b.reward.T.tolist() == [[-1, -1, 100], [-1, -1, 0], [-1, 0, 0]]
+    assert b.action[:, 1, 0].tolist() == [13, 14, 0]  # the action into each next frame
+    assert b.is_demo.tolist() == [True, False, False]
+
+
+def test_modem_settings_demo_schedule_and_update_burst():
+    cfg = modem_config()
+    m, r, t = cfg.modem, cfg.replay, cfg.train
+    assert cfg.env.fixed_length  # the paper's protocol for MoDem
+    assert not modem_config(**{"env.fixed_length": False}).env.fixed_length  # a flag wins
+    assert (r.batch_size, t.update_after, t.update_burst) == (m.batch_size, m.seed_steps, True)
+    assert r.demo_fraction_at(0) == m.demo_start
+    assert r.demo_fraction_at(m.demo_decay_steps // 2) == pytest.approx(
+        (m.demo_start + m.demo_end) / 2
+    )
+    assert r.demo_fraction_at(10 * m.demo_decay_steps) == m.demo_end
+    # other methods keep a constant p_d
+    sac = make_config("debug", {"env.task": "fake", "train.method": "rad+is+vc"})
+    assert sac.replay.demo_fraction_at(10**6) == sac.replay.demo_fraction
+
+    from latentnn.train import Counters, Trainer
+
+    trainer = Trainer.__new__(Trainer)
+    trainer.cfg, trainer.counters = cfg, Counters()
+    owed = []
+    for step in (m.seed_steps - 1, m.seed_steps, m.seed_steps + 5):
+        trainer.counters.step = step
+        owed.append(trainer.update_target())
+    # nothing while seeding, then the seeding steps' updates at once, then 1 per step
+    assert owed == [0, m.seed_steps, m.seed_steps + 5]
+
+
+def test_planner_actions_are_in_bounds_and_follow_the_models_reward():
+    from latentnn.agent.tdmpc import WorldModel, plan
+
+    cfg = modem_config().modem
+    torch.manual_seed(0)
+    model = WorldModel((6, 28, 28), 7, (2, 2), cfg)
+    # reward = action[0]: the best plan pushes the first action coordinate to +1
+    with torch.no_grad():
+        model.reward[-1].weight.zero_()
+        model.reward[-1].bias.zero_()
+    model.reward.forward = lambda x: x[:, cfg.latent_dim : cfg.latent_dim + 1]
+    z0 = torch.randn(1, cfg.latent_dim)
+    firsts = []
+    mean = None
+    for _ in range(5):
+        a, mean = plan(model, z0, cfg, 0.99, 3, 0.05, mean, explore=True)
+        assert a.shape == (7,) and bool((a.abs() <= 1).all())
+        assert mean.shape == (3, 7)
+        firsts.append(float(a[0]))
+    a, _ = plan(model, z0, cfg, 0.99, 3, 0.05, None, explore=False)
+    assert float(a[0]) > 0.5 and np.mean(firsts) > 0.3
+
+
+def test_behaviour_cloning_fits_the_demo_actions():
+    cfg = modem_config(**{"modem.batch_size": 32})
+    buf = fake_buffer(cfg, num_steps=20)
+    agent = modem_agent(cfg, num_demo_steps=buf.num_demo_transitions)
+    obs, act = buf.sample_steps(64, 1.0, np.random.default_rng(1))
+
+    def mse() -> float:
+        with torch.no_grad():
+            z = agent._encode(agent.model, obs[:, :, 2:30, 2:30])
+            return float(((agent.model.policy(z) - act) ** 2).mean())
+
+    before = mse()
+    agent.bc_total = 150
+    agent.pretrain(lambda n, rng: buf.sample_steps(n, 1.0, rng), np.random.default_rng(0))
+    assert agent.pretrain_progress == (150, 150)
+    assert mse() < 0.5 * before
+    assert agent.num_updates == 0 and int(agent.model.updates) == 0  # still the BC prior
+
+
+def test_world_model_loss_falls_on_a_fixed_batch_and_only_pi_learns_from_q():
+    cfg = modem_config()
+    buf = fake_buffer(cfg, num_steps=100)
+    agent = modem_agent(cfg)
+    slots = buf.sample_slots(16, 0.5, np.random.default_rng(0))
+    batch = buf.gather_sequences(slots, cfg.modem.horizon)
+    encoder_before = [p.detach().clone() for p in agent.model.encoder.parameters()]
+    history = [agent.update(batch, step=10) for _ in range(60)]
+    loss = [m["modem/consistency_loss"] + m["modem/reward_loss"] for m in history]
+    assert np.mean(loss[-5:]) < 0.5 * np.mean(loss[:5])
+    assert agent.num_updates == 60 and int(agent.model.updates) == 60
+    assert int(agent.model.env_step) == 10
+    assert any(
+        not torch.equal(a, b) for a, b in zip(encoder_before, agent.model.encoder.parameters())
+    )
+    # the target network trails the online one (Polyak every 2nd update)
+    online, target = agent.model.q1[0].weight, agent.target.q1[0].weight
+    assert not torch.equal(online, target)
+    assert float((online - target).detach().abs().max()) > 0
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_modem_trains_changes_its_model_and_resumes(tmp_path, fake_demos, mode):
+    run = tmp_path / "run"
+    args = train_args(
+        fake_demos,
+        run,
+        "--train.mode",
+        mode,
+        "--train.log-every",
+        "50",
+        "--train.checkpoint-every",
+        "100",
+        method="modem",
+    )
+    assert main([*args, "--steps", "160"]) == 0
+    pre = list(csv.DictReader(open(run / "pretrain.csv")))
+    assert float(pre[0]["pretrain/updates"]) == 20 and float(pre[0]["pretrain/bc_loss"]) > 0
+    rows = list(csv.DictReader(open(run / "modem.csv")))
+    assert rows and all(np.isfinite(float(r["modem/value_loss"])) for r in rows)
+    state = load_state(find_checkpoint(run))
+    c = state["counters"]
+    assert c["step"] == 160 and state["agent"]["bc_done"] == 20
+    # seeding (40 steps) is owed at once, then one update per step
+    assert state["agent"]["num_updates"] == 160
+    model_before = {k: v.clone() for k, v in state["agent"]["model"].items()}
+    assert main([*args, "--steps", "260", "--resume"]) == 0
+    state = load_state(find_checkpoint(run))
+    assert state["counters"]["step"] == 260 and state["agent"]["num_updates"] == 260
+    assert state["agent"]["bc_done"] == 20  # BC is not repeated on resume
+    moved = [k for k, v in state["agent"]["model"].items() if not torch.equal(v, model_before[k])]
+    assert any(k.startswith("dynamics") for k in moved) and any(k.startswith("pi") for k in moved)
+    evals = list(csv.DictReader(open(run / "eval.csv")))
+    assert len(evals) >= 2
+
+
+def test_modem_learns_the_fake_tasks_reward(tmp_path, fake_demos):
+    """After 300 steps on the fake env, the world model's reward head ranks the goal
+    steps of the demos above their other steps (the planner ranks plans by it)."""
+    from latentnn.augment import center_crop
+    from latentnn.run import build_trainer
+
+    cfg = modem_config(**{"train.steps": 300})
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    trainer.run()
+    agent, buf = trainer.agent, trainer.buffer
+    slots = np.flatnonzero(buf.valid[: buf.num_demo_slots])
+    with torch.no_grad():
+        obs = center_crop(torch.from_numpy(buf.frames[slots]), cfg.env.crop_size)
+        z = agent._encode(agent.model, obs)
+        _, r_hat = agent.model.next(z, torch.from_numpy(buf.actions[slots]))
+    goal = buf.rewards[slots] > 0
+    assert goal.sum() == 5 and (~goal).sum() == 20
+    # probability that a goal step outranks a non-goal step (AUC)
+    auc = (r_hat[goal][:, None] > r_hat[~goal][None, :]).float().mean()
+    assert float(auc) > 0.9
