@@ -17,7 +17,7 @@ from latentnn.errors import LatentnnError
 #: the paper's ablation ladder (the default grid of sweeps and benchmarks)
 LADDER = ("rad", "rad+is", "rad+is+vc", "full")
 #: the ladder and the paper's baselines
-METHODS = (*LADDER, "coder", "modem")
+METHODS = (*LADDER, "coder", "modem", "dreamerv2")
 # p_d per task (paper appendix, Table "p_d"); tasks not listed use 0.15
 DEMO_FRACTION = {
     "lift": 0.15,
@@ -176,6 +176,56 @@ class ModemConfig:
     """... decaying linearly to this ..."""
     demo_decay_steps: int = 50_000
     """... over these env steps (sets replay.demo_fraction and its schedule)."""
+
+
+@dataclass
+class DreamerConfig:
+    """Method ``dreamerv2``: an RSSM world model with discrete latents and an actor-critic
+    learned in imagination (``latentnn/agent/dreamer.py``). Defaults are DreamerV2's
+    continuous-control (DMC) settings; ``cpu`` preset sizes are ours."""
+
+    deter_dim: int = 600
+    """GRU (deterministic) state size."""
+    stoch_dim: int = 32
+    """Categorical latent variables per state ..."""
+    classes: int = 32
+    """... each with this many classes."""
+    hidden_dim: int = 600
+    """Width of the RSSM's MLPs."""
+    mlp_dim: int = 400
+    """Width of the reward, continue, actor and critic MLPs (4 hidden layers)."""
+    cnn_depth: int = 48
+    """Channels of the first encoder conv (doubling per layer; the decoder mirrors it)."""
+    seq_len: int = 50
+    """Steps per training sequence."""
+    batch_size: int = 16
+    """Sequences per update (sets replay.batch_size for this method)."""
+    train_every: int = 5
+    """One update every this many env steps (sets train.updates_per_step = 1 / this)."""
+    model_lr: float = 3e-4
+    """Adam learning rate of the world model."""
+    actor_lr: float = 8e-5
+    """Adam learning rate of the actor."""
+    critic_lr: float = 8e-5
+    """Adam learning rate of the critic."""
+    grad_clip: float = 100.0
+    """Gradient-norm clip of each optimiser."""
+    kl_balance: float = 0.8
+    """KL balancing: weight of the prior's side (the posterior's side gets 1 - this)."""
+    kl_free: float = 1.0
+    """Free nats: KL below this is not penalised."""
+    kl_scale: float = 1.0
+    """Weight of the KL loss."""
+    imag_horizon: int = 15
+    """Imagination steps for the actor-critic."""
+    lam: float = 0.95
+    """lambda of the lambda-returns."""
+    entropy_scale: float = 1e-4
+    """Weight of the actor's entropy bonus."""
+    target_every: int = 100
+    """Copy the critic into its target every this many updates."""
+    reward_scale: float = 0.01
+    """Rewards are multiplied by this in the world model (r_done 100 -> 1)."""
 
 
 @dataclass
@@ -415,6 +465,7 @@ class Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
     coder: CoderConfig = field(default_factory=CoderConfig)
     modem: ModemConfig = field(default_factory=ModemConfig)
+    dreamer: DreamerConfig = field(default_factory=DreamerConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     latent: LatentConfig = field(default_factory=LatentConfig)
@@ -456,6 +507,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "modem.horizon_ramp_steps": 5000,
         "modem.std_decay_steps": 2500,
         "modem.demo_decay_steps": 10_000,
+        # dreamerv2 at a third of its width, sequences of 32 (Lift episodes are 40 steps)
+        "dreamer.deter_dim": 200,
+        "dreamer.stoch_dim": 16,
+        "dreamer.classes": 16,
+        "dreamer.hidden_dim": 200,
+        "dreamer.mlp_dim": 200,
+        "dreamer.cnn_depth": 16,
+        "dreamer.seq_len": 32,
     },
     "debug": {
         "env.image_size": 32,
@@ -496,6 +555,16 @@ PRESETS: dict[str, dict[str, Any]] = {
         "modem.horizon_ramp_steps": 100,
         "modem.std_decay_steps": 100,
         "modem.demo_decay_steps": 200,
+        "dreamer.deter_dim": 32,
+        "dreamer.stoch_dim": 4,
+        "dreamer.classes": 4,
+        "dreamer.hidden_dim": 32,
+        "dreamer.mlp_dim": 32,
+        "dreamer.cnn_depth": 4,
+        "dreamer.seq_len": 8,
+        "dreamer.batch_size": 8,
+        "dreamer.imag_horizon": 5,
+        "dreamer.target_every": 10,
     },
 }
 
@@ -504,6 +573,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
     # the paper ran MoDem (and DreamerV2) with fixed-length episodes
     "modem": {"env.fixed_length": True},
+    "dreamerv2": {"env.fixed_length": True},
 }
 
 
@@ -607,6 +677,9 @@ def resolve(cfg: Config) -> Config:
             m.demo_decay_steps,
         )
         t.update_after, t.update_burst = m.seed_steps, True
+    if t.method == "dreamerv2":  # demos are only the replay's initial content
+        r.batch_size, r.demo_fraction = cfg.dreamer.batch_size, 0.0
+        t.updates_per_step = 1.0 / cfg.dreamer.train_every
     validate(cfg)
     return cfg
 
@@ -686,6 +759,18 @@ def validate(cfg: Config) -> None:
         )
     if r.demo_decay_steps < 0:
         raise LatentnnError(f"replay.demo_decay_steps must be >= 0, got {r.demo_decay_steps}")
+    d = cfg.dreamer
+    if cfg.train.method == "dreamerv2":
+        if r.n_step != 1 or d.seq_len < 2 or d.imag_horizon < 1 or d.train_every < 1:
+            raise LatentnnError(
+                "dreamerv2 needs replay.n_step 1, dreamer.seq_len >= 2, imag_horizon >= 1 "
+                "and train_every >= 1"
+            )
+        if e.image_size < 16 or e.image_size & (e.image_size - 1):
+            raise LatentnnError(
+                f"dreamerv2 needs a power-of-two env.image_size >= 16 (its conv encoder halves "
+                f"the image down to 4 x 4), got {e.image_size}"
+            )
     m = cfg.modem
     if cfg.train.method == "modem":
         if r.n_step != 1:

@@ -144,6 +144,10 @@ def make_agent(
     model), on the runtime's fast path."""
     from latentnn.agent.sac import SACAgent, identity_reward
 
+    if cfg.train.method == "dreamerv2":
+        from latentnn.agent.dreamer import DreamerAgent
+
+        return DreamerAgent(cfg.dreamer, obs_shape, action_dim, cfg.agent.gamma, runtime.device)
     if cfg.train.method == "modem":
         from latentnn.agent.modem import ModemAgent
 

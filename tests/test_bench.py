@@ -17,7 +17,7 @@ ARGV = [
     "bench",
     "--quick",
     "--only",
-    "env,sac,replay,explore,loop,modem",
+    "env,sac,replay,explore,loop,baselines",
     "--tasks",
     "fake",
     "--image-sizes",
@@ -55,7 +55,7 @@ def test_csv_columns_and_sections(bench):
     )  # fmt: skip
     # the sections in --only order, latent left out
     assert list(dict.fromkeys(r["section"] for r in rows)) == [
-        "env", "sac", "replay", "explore", "loop", "modem"
+        "env", "sac", "replay", "explore", "loop", "baselines"
     ]  # fmt: skip
     # env: fake at 32 px, 1 and 2 cameras (no rendering switches)
     assert [r["setting"] for r in _rows(rows, "env")] == [
@@ -78,15 +78,20 @@ def test_csv_columns_and_sections(bench):
     assert [r["name"] for r in loop] == [*LADDER, "full"]
     assert loop[-1]["setting"].endswith("initial model fit") and loop[-1]["unit"] == "s"
     assert {r["unit"] for r in loop[:-1]} == {"env steps/s"}
-    # modem: an update and a planning call per compute path, at the debug sizes
-    modem = _rows(rows, "modem")
-    assert [(r["name"], r["unit"]) for r in modem] == [
-        ("debug update", "updates/s"), ("debug plan", "plans/s")
-    ] * 2  # fmt: skip
+    # baselines: an update and an act per method and compute path (dreamerv2: fp32 only)
+    base = _rows(rows, "baselines")
+    names = [(r["name"], r["setting"].split(",")[0]) for r in base]
+    expected = []
+    for method, paths in (("coder", 2), ("modem", 2), ("dreamerv2", 1)):
+        for path in ("cpu fp32", "cpu bf16+cl")[:paths]:
+            expected += [(f"debug {method} update", path), (f"debug {method} act", path)]
+    assert names == expected
+    assert {r["unit"] for r in base} == {"updates/s", "acts/s"}
     m = make_config("debug", {"train.method": "modem"}).modem
-    assert modem[0]["setting"] == f"cpu fp32, {m.batch_size} x {m.horizon} steps, 32px"
-    assert modem[1]["setting"].endswith(
-        f"{m.iterations} iterations x {m.num_samples} samples, horizon {m.horizon}"
+    modem_update = base[4]
+    assert modem_update["setting"] == f"cpu fp32, {m.batch_size} x {m.horizon} steps, 32px"
+    assert base[5]["setting"].endswith(
+        f"MPPI {m.iterations} x {m.num_samples}, horizon {m.horizon}"
     )
 
 
@@ -116,7 +121,7 @@ def test_markdown_has_command_and_machine(bench):
     md = open(f"{out}.md").read()
     assert "latentnn " + " ".join(ARGV) in md
     assert "torch" in md and "cores:" in md and "date:" in md
-    for section in ("env", "sac", "replay", "explore", "loop", "modem"):
+    for section in ("env", "sac", "replay", "explore", "loop", "baselines"):
         assert f"## {section}" in md
     assert md.count("\n| ") == len(rows) + 6  # a header row per section
 

@@ -9,7 +9,7 @@ appends a line to ``notes`` for anything it had to skip:
   explore  ms per batch of the exploration reward vs the number of demo states
   replay   replay bytes per transition and GiB per 100k transitions
   loop     the whole training loop's env steps/s per method (``build_trainer``)
-  modem    method modem: world-model updates/s and planning calls/s per preset
+  baselines  coder, modem and dreamerv2: updates/s and acts/s (modem: MPPI plans) per preset
 
 Timing helpers come from the one-off scripts in ``benchmarks/`` (loaded by path:
 that folder is not a package).
@@ -65,9 +65,10 @@ SECTION_DOCS = {
     "cached (the steady state of a model phase).",
     "replay": "`ReplayBuffer.bytes_per_transition()`: one frame (6 x H x W bytes) plus action, "
     "reward, terminated and valid; each episode stores one extra frame.",
-    "modem": "`ModemAgent.update` on a random batch of the preset's sequences (modem "
-    "batch size x horizon steps), and one `act` = one MPPI planning call at the longest "
-    "horizon (iterations x (samples + prior rollouts) model rollouts).",
+    "baselines": "One `update` of each baseline agent on a random batch of the preset's size "
+    "(modem, dreamerv2: sequences of the stated steps) and one `act` on one observation "
+    "(modem: one MPPI planning call at the longest horizon; dreamerv2: an RSSM filter step "
+    "and the actor).",
     "loop": "`build_trainer(...).run()` with evaluation and periodic checkpoints off; the rate "
     "counts from the end of the first latent-model fit (method `full`) to the last env step. "
     "`initial model fit` is that first fit alone.",
@@ -434,48 +435,57 @@ def random_sequences(batch_size: int, horizon: int, image_size: int, device: tor
     return replace(batch, **{k: v.to(device) for k, v in vars(batch).items()})
 
 
-def bench_modem(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
-    from latentnn.agent.modem import ModemAgent
-    from latentnn.config import strides
+def _baseline_agent(method: str, preset: str, device: torch.device, fast: bool):
+    from latentnn.run import make_agent
+    from latentnn.runtime import Runtime
 
+    cfg = make_config(preset, {"env.task": "fake", "train.method": method})
+    size = cfg.env.image_size
+    torch.manual_seed(0)
+    runtime = Runtime(device, torch.bfloat16 if fast else None, fast)
+    return cfg, make_agent(cfg, (6, size, size), ACTION_DIM, runtime)
+
+
+def bench_baselines(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
+    """One update of each baseline on a random batch, and one act (modem: a plan)."""
+    n = s.updates_per_repeat
     for preset in s.presets:
-        cfg = make_config(preset, {"env.task": "fake", "train.method": "modem"})
-        m, size = cfg.modem, cfg.env.image_size
-        for device, fast in compute_paths(notes):
-            torch.manual_seed(0)
-            agent = ModemAgent(
-                m,
-                (6, size, size),
-                ACTION_DIM,
-                cfg.env.crop_size,
-                strides(cfg.agent.encoder_strides),
-                cfg.agent.gamma,
-                device,
-                autocast_dtype=torch.bfloat16 if fast else None,
-                channels_last=fast,
-            )
-            batch = random_sequences(m.batch_size, m.horizon, size, device)
-            n = s.updates_per_repeat
+        for method in ("coder", "modem", "dreamerv2"):
+            for device, fast in compute_paths(notes):
+                if method == "dreamerv2" and fast:
+                    continue  # fp32 throughout (agent/dreamer.py)
+                cfg, agent = _baseline_agent(method, preset, device, fast)
+                size, b = cfg.env.image_size, cfg.replay.batch_size
+                horizon = getattr(agent, "sequence_horizon", 0)
+                if horizon:
+                    batch = random_sequences(b, horizon, size, device)
+                    shape = f"{b} x {horizon} steps"
+                else:
+                    batch, shape = random_batch(b, size, device), f"batch {b}"
 
-            def updates(agent=agent, batch=batch, n=n) -> None:
-                for _ in range(n):
-                    agent.update(batch, 10**9)  # past every schedule: the longest horizon
+                def updates(agent=agent, batch=batch) -> None:
+                    for _ in range(n):
+                        agent.update(batch, 10**9)  # past every schedule (modem: horizon)
 
-            ms = timeit(_synced(updates, device), s.repeats, warmup=2)
-            path = _path_name(device, fast)
-            setting = f"{path}, {m.batch_size} x {m.horizon} steps, {size}px"
-            yield Figure.rate("modem", f"{preset} update", setting, ms, n, "updates/s", s.repeats)
-            obs = np.zeros((6, size, size), dtype=np.uint8)
+                ms = timeit(_synced(updates, device), s.repeats, warmup=2)
+                path = _path_name(device, fast)
+                name = f"{preset} {method} update"
+                setting = f"{path}, {shape}, {size}px"
+                yield Figure.rate("baselines", name, setting, ms, n, "updates/s", s.repeats)
+                obs = np.zeros((6, size, size), dtype=np.uint8)
 
-            def acts(agent=agent, obs=obs, n=n) -> None:
-                for _ in range(n):
-                    agent.act(obs)
+                def acts(agent=agent, obs=obs) -> None:
+                    for _ in range(n):
+                        agent.act(obs)
 
-            ms = timeit(_synced(acts, device), s.repeats, warmup=2)
-            setting = (
-                f"{path}, {m.iterations} iterations x {m.num_samples} samples, horizon {m.horizon}"
-            )
-            yield Figure.rate("modem", f"{preset} plan", setting, ms, n, "plans/s", s.repeats)
+                ms = timeit(_synced(acts, device), s.repeats, warmup=2)
+                if method == "modem":
+                    m = cfg.modem
+                    setting = f"{path}, MPPI {m.iterations} x {m.num_samples}, horizon {m.horizon}"
+                else:
+                    setting = f"{path}, one observation"
+                name = f"{preset} {method} act"
+                yield Figure.rate("baselines", name, setting, ms, n, "acts/s", s.repeats)
 
 
 SECTION_FUNCS = {
@@ -485,7 +495,7 @@ SECTION_FUNCS = {
     "explore": bench_explore,
     "replay": bench_replay,
     "loop": bench_loop,
-    "modem": bench_modem,
+    "baselines": bench_baselines,
 }
 
 

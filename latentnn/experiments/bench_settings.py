@@ -10,7 +10,7 @@ from latentnn.config import LADDER, METHODS, PRESETS
 from latentnn.envs import TASKS
 from latentnn.errors import LatentnnError
 
-SECTIONS = ("env", "sac", "latent", "explore", "replay", "loop", "modem")
+SECTIONS = ("env", "sac", "latent", "explore", "replay", "loop", "baselines")
 ENV_TASKS = ("lift", "door", "stack", "move_can", "pointmaze")
 
 
