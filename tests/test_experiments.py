@@ -268,6 +268,31 @@ def test_probability_of_improvement():
     assert p == pytest.approx(2 / 3) and 0.0 <= lo < p < hi <= 1.0
 
 
+def test_rliable_computes_the_aggregates_where_its_layout_holds():
+    """Equal runs per task: rliable (point estimates = ours, known answers); unequal: ours."""
+    equal = {"a": [0.0, 0.2, 1.0, 1.0], "b": [0.4, 0.4, 0.6, 0.6]}
+    assert stats.backend(equal) == stats.RLIABLE
+    assert stats.backend({"a": [0.0], "b": [1.0, 1.0]}) == stats.OURS
+    point, lo, hi = stats.aggregate_ci(equal, "iqm", num_bootstrap=300)
+    # pooled 0, .2, .4, .4, .6, .6, 1, 1 -> middle four .4, .4, .6, .6
+    assert point == pytest.approx(0.5) and lo <= 0.5 <= hi
+    assert stats.aggregate_ci(equal, "mean", num_bootstrap=300)[0] == pytest.approx(4.2 / 8)
+    # every resample of a constant task is that constant: the CI collapses
+    assert stats.aggregate_ci({"a": [0.0] * 3, "b": [1.0] * 3}, "mean", 200) == (0.5, 0.5, 0.5)
+    x, y = {"a": [1.0, 2.0], "b": [0.0, 0.0]}, {"a": [1.5, 1.5], "b": [0.0, 1.0]}
+    assert stats.backend(x, y) == stats.RLIABLE
+    # task a: 1/2 (one above, one below); task b: ties 1/2 and below -> 1/4; mean 3/8
+    assert stats.probability_of_improvement(x, y) == pytest.approx(0.375)
+    p, lo, hi = stats.probability_of_improvement_ci(x, y, 300)
+    assert p == pytest.approx(0.375) and 0.0 <= lo <= p <= hi <= 1.0
+    # the same CI width from both libraries on the same scores (within bootstrap noise)
+    rng = np.random.default_rng(3)
+    big = {"a": rng.normal(0.5, 0.2, 60), "b": rng.normal(0.3, 0.2, 60)}
+    ours = stats.aggregate_ci({**big, "c": rng.normal(0.4, 0.2, 61)}, "mean", 2000)
+    theirs = stats.aggregate_ci({**big, "c": rng.normal(0.4, 0.2, 60)}, "mean", 2000)
+    assert (ours[2] - ours[1]) == pytest.approx(theirs[2] - theirs[1], rel=0.25)
+
+
 def test_steps_to_first_success_and_convergence():
     steps = np.arange(1, 9) * 100
     curve = [0.0, 0.0, 0.3, 0.8, 0.9, 0.6, 0.8, 1.0]

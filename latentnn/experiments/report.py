@@ -173,6 +173,7 @@ def build_report(
                 "mean": mean[0],
                 "mean_lo": mean[1],
                 "mean_hi": mean[2],
+                "computed_by": stats.backend(sc),
             }
         )
 
@@ -184,6 +185,7 @@ def build_report(
                 continue
             y = {t: s for t, s in scores_of(other).items() if s}
             p, lo, hi = stats.probability_of_improvement_ci(x, y, num_bootstrap, seed=seed)
+            common = set(x) & set(y)
             poi_rows.append(
                 {
                     "x": target,
@@ -191,7 +193,10 @@ def build_report(
                     "p": p,
                     "lo": lo,
                     "hi": hi,
-                    "n_tasks": len(set(x) & set(y)),
+                    "n_tasks": len(common),
+                    "computed_by": stats.backend(
+                        {t: x[t] for t in common}, {t: y[t] for t in common}
+                    ),
                 }
             )
 
@@ -236,11 +241,13 @@ def _markdown(
         "",
         f"IQM (mean of the middle 50% of runs) and mean of final success over all finished "
         f"runs; 95% percentile CIs from {num_bootstrap} stratified bootstrap resamples "
-        "(runs resampled within each task).",
+        "(runs resampled within each task). Computed by rliable where each task has the same "
+        "number of runs of the method, else by latentnn's implementation of the same "
+        "definitions (`computed by`).",
         "",
     ]
     out += _table(
-        ("method", "runs", "tasks", "IQM [95% CI]", "mean [95% CI]"),
+        ("method", "runs", "tasks", "IQM [95% CI]", "mean [95% CI]", "computed by"),
         [
             (
                 r["method"],
@@ -248,6 +255,7 @@ def _markdown(
                 r["n_tasks"],
                 _ci(r["iqm"], r["iqm_lo"], r["iqm_hi"]),
                 _ci(r["mean"], r["mean_lo"], r["mean_hi"]),
+                r["computed_by"],
             )
             for r in rep["aggregate"]
         ],
@@ -261,9 +269,14 @@ def _markdown(
             "",
         ]
         out += _table(
-            ("comparison", "P(X > Y) [95% CI]", "tasks"),
+            ("comparison", "P(X > Y) [95% CI]", "tasks", "computed by"),
             [
-                (f"{r['x']} > {r['y']}", _ci(r["p"], r["lo"], r["hi"]), r["n_tasks"])
+                (
+                    f"{r['x']} > {r['y']}",
+                    _ci(r["p"], r["lo"], r["hi"]),
+                    r["n_tasks"],
+                    r["computed_by"],
+                )
                 for r in rep["improvement"]
             ],
         )

@@ -2,7 +2,11 @@
 improvement, sample-efficiency measures and curve interpolation.
 
 Following Agarwal et al. (2021, "Deep RL at the edge of the statistical
-precipice"), written on numpy/scipy:
+precipice"). IQM, the stratified-bootstrap CIs and the probability of improvement are
+computed by rliable (its reference implementation) where its layout holds: every task
+has the same number of runs of a method (a [runs, tasks] matrix). Otherwise (a sweep
+with unequal seeds per task) the same definitions on numpy/scipy below compute them;
+``backend(...)`` says which one a set of scores gets. Definitions:
 
 - Scores are given per task as a 1-D array of per-run scores (tasks may have
   different run counts). Aggregates pool all runs of all tasks.
@@ -33,6 +37,9 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.stats import trim_mean
+
+RLIABLE = "rliable"
+OURS = "latentnn.experiments.stats"
 
 ArrayLike = Sequence[float] | np.ndarray
 Statistic = Callable[[np.ndarray], np.ndarray]
@@ -65,6 +72,45 @@ def _clean(scores_by_task: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]:
     return out
 
 
+def _matrix(tasks: dict[str, np.ndarray]) -> np.ndarray | None:
+    """float [runs, tasks] (rliable's layout) when every task has as many runs; else None."""
+    if not tasks or len({len(x) for x in tasks.values()}) != 1:
+        return None
+    return np.stack(list(tasks.values()), axis=1)
+
+
+def backend(*scores_by_task: Mapping[str, ArrayLike]) -> str:
+    """Which library computes the aggregates of these score sets (``RLIABLE`` or ``OURS``)."""
+    try:
+        import rliable  # noqa: F401
+    except ImportError:
+        return OURS
+    ok = all(_matrix(_clean(s)) is not None for s in scores_by_task)
+    return RLIABLE if ok else OURS
+
+
+def _rliable_ci(
+    scores: np.ndarray | list[np.ndarray],
+    func: Callable[..., float],
+    num_bootstrap: int,
+    confidence: float,
+    seed: int,
+) -> tuple[float, float, float]:
+    from rliable import library as rly
+
+    with warnings.catch_warnings():
+        # arch (rliable's bootstrap) deprecates the RandomState that rliable passes it
+        warnings.simplefilter("ignore", FutureWarning)
+        point, interval = rly.get_interval_estimates(
+            {"x": scores},
+            lambda *s: np.array([func(*s)]),
+            reps=num_bootstrap,
+            confidence_interval_size=confidence,
+            random_state=np.random.RandomState(seed),
+        )
+    return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
+
+
 def stratified_bootstrap(
     scores_by_task: Mapping[str, ArrayLike],
     statistic: Statistic,
@@ -87,11 +133,17 @@ def aggregate_ci(
     confidence: float = 0.95,
     seed: int = 0,
 ) -> tuple[float, float, float]:
-    """(point estimate, CI low, CI high) of ``statistic`` over the pooled runs."""
+    """(point estimate, CI low, CI high) of ``statistic`` over the pooled runs (rliable for
+    "iqm" and "mean" where ``backend`` says so)."""
     stat = STATISTICS[statistic] if isinstance(statistic, str) else statistic
     tasks = _clean(scores_by_task)
     if not tasks:
         return (np.nan, np.nan, np.nan)
+    if statistic in STATISTICS and backend(tasks) == RLIABLE:
+        from rliable import metrics
+
+        func = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}[statistic]
+        return _rliable_ci(_matrix(tasks), func, num_bootstrap, confidence, seed)
     point = float(stat(np.concatenate(list(tasks.values()))[None, :])[0])
     boot = stratified_bootstrap(tasks, stat, num_bootstrap, seed)
     tail = 100 * (1 - confidence) / 2
@@ -114,6 +166,11 @@ def probability_of_improvement(
     common = [t for t in x if t in y]
     if not common:
         return np.nan
+    x, y = {t: x[t] for t in common}, {t: y[t] for t in common}
+    if backend(x, y) == RLIABLE:
+        from rliable import metrics
+
+        return float(metrics.probability_of_improvement(_matrix(x), _matrix(y)))
     return float(np.mean([_poi_pairs(x[t], y[t]) for t in common]))
 
 
@@ -129,6 +186,14 @@ def probability_of_improvement_ci(
     common = [t for t in x if t in y]
     if not common:
         return (np.nan, np.nan, np.nan)
+    x, y = {t: x[t] for t in common}, {t: y[t] for t in common}
+    if backend(x, y) == RLIABLE:
+        from rliable import metrics
+
+        pair = [_matrix(x), _matrix(y)]
+        return _rliable_ci(
+            pair, metrics.probability_of_improvement, num_bootstrap, confidence, seed
+        )
     rng = np.random.default_rng(seed)
     per_task = []
     for t in common:
