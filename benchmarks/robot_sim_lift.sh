@@ -37,10 +37,10 @@ for seed in $SEEDS; do
   inp="$OUT/inprocess/seed$seed"
   $LN train --task robot --robot.address "tcp://127.0.0.1:$port" \
     --robot.sim-task lift --robot.timeout-s 5 --run-dir "$srv" $(resume "$srv") \
-    "${common[@]}" > "$srv.log" 2>&1 &
+    "${common[@]}" >> "$srv.log" 2>&1 &
   pids+=($!)
   $LN train --task lift --run-dir "$inp" $(resume "$inp") "${common[@]}" \
-    > "$inp.log" 2>&1 &
+    >> "$inp.log" 2>&1 &
   pids+=($!)
 done
 status=0

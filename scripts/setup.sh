@@ -31,13 +31,18 @@ if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv with $($PY --version)"
   "$PY" -m venv .venv
 fi
-# constraints.txt pins every dependency (torch 2.13.0 CPU build, mujoco < 3.10, numpy < 2)
-if ! .venv/bin/python -c "import latentnn, torch, robosuite, gymnasium_robotics, pytest" >/dev/null 2>&1 \
+# constraints.txt pins every dependency (torch 2.13.0 CPU build, mujoco < 3.10, numpy < 2).
+# LATENTNN_EXTRAS: the optional groups to install (scripts/test.sh adds ray, so the Ray
+# sweep path is tested; the main job does not need it)
+EXTRAS=${LATENTNN_EXTRAS:-sim,dev}
+CHECK="import latentnn, torch, robosuite, gymnasium_robotics, pytest, rliable"
+case ",$EXTRAS," in *,ray,*) CHECK="$CHECK, ray" ;; esac
+if ! .venv/bin/python -c "$CHECK" >/dev/null 2>&1 \
    || [ pyproject.toml -nt .venv/.installed ] || [ constraints.txt -nt .venv/.installed ]; then
   echo "setup: installing Python packages into .venv (pinned by constraints.txt)"
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q torch==2.13.0
-  .venv/bin/python -m pip install -q -c constraints.txt -e ".[sim,dev]"
+  .venv/bin/python -m pip install -q -c constraints.txt -e ".[$EXTRAS]"
   touch .venv/.installed
 fi
 

@@ -3,7 +3,7 @@
 # Extra arguments go to pytest. pytest's "no tests ran" (exit 5) is a failure.
 set -uo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh || exit 1
+LATENTNN_EXTRAS=sim,dev,ray bash scripts/setup.sh || exit 1
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/python -m pytest -q "$@"
 rc=$?

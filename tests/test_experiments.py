@@ -227,6 +227,15 @@ def test_sweep_on_local_ray(tmp_path, demos_dir):
         assert json.loads((Path(s.run_dir) / "done.json").read_text())["step"] == 40
 
 
+def test_sweep_without_a_ray_cluster_is_one_clear_error(tmp_path, demos_dir, monkeypatch):
+    pytest.importorskip("ray", reason="ray is not installed: pip install 'latentnn[ray]'")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    specs = _fake_specs(tmp_path / "sw", demos_dir, [0], budget=40)
+    with pytest.raises(LatentnnError, match="no Ray cluster reachable at --ray-address auto") as e:
+        run_sweep(specs, ray_address="auto", log=lambda s: None)
+    assert "\n" not in str(e.value) and "ray start --head" in str(e.value)
+
+
 # ---- statistics ---------------------------------------------------------------------------
 def test_iqm_known_values():
     assert stats.iqm(np.arange(1, 9)) == pytest.approx(4.5)  # mean of 3, 4, 5, 6

@@ -232,7 +232,15 @@ def run_ray(
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
         if address != "local":
             kwargs["address"] = address
-        ray.init(**kwargs)
+        try:
+            ray.init(**kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise LatentnnError(
+                f"no Ray cluster reachable at --ray-address {address} ({first}); start one "
+                f"with `ray get-auth-token --generate` then `ray start --head` (the same "
+                f"token on every node), or use --ray-address local"
+            ) from None
     try:
         threads = specs[0].threads if specs else 1
         task = ray.remote(execute_run).options(
