@@ -110,7 +110,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     )
     agent.load_state_dict(state["agent"])
     video = Path(args.video) if args.video else None
-    m = evaluate(env, agent, args.episodes, EVAL_SEED_BASE + 7_777_777, video)
+    m = evaluate(
+        env,
+        agent,
+        args.episodes,
+        EVAL_SEED_BASE + 7_777_777,
+        video,
+        video_size=cfg.train.video_size,
+    )
     print(
         f"{cfg.env.task} {cfg.train.method} at step {state['counters']['step']}: success rate "
         f"{m['eval/success_rate']:.2f} over {args.episodes} episodes, return "

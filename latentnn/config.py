@@ -441,6 +441,10 @@ class TrainConfig:
     uses one)."""
     video_every_evals: int = 0
     """Save an eval video every this many evaluations (0 = never)."""
+    video_size: int = 256
+    """Camera side of eval-video frames in pixels, rendered again at that size (robosuite,
+    PointMaze, fake; a robot server's frames are enlarged); 0 = the observation size. What
+    the agent sees does not change."""
     stop_at_success: float = 0.0
     """End the run at the first eval whose success rate reaches this (0 = never)."""
     mode: str = "sync"

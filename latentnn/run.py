@@ -31,6 +31,7 @@ RESUMABLE_KEYS = {
     "train.log_every",
     "train.checkpoint_every",
     "train.video_every_evals",
+    "train.video_size",
     "train.fast_cpu",
     "agent.encoder_chunk",  # how the encoder splits a batch: the same update
     "agent.compile",  # the same networks, compiled or not

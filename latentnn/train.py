@@ -93,11 +93,13 @@ def evaluate(
     video_path: Path | None = None,
     progress: Callable[[int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    video_size: int = 0,
 ) -> dict[str, float] | None:
     """Deterministic-action episodes; optional mp4 of the first (both cameras).
     ``progress(episodes_done)`` is called after each episode. ``should_stop()`` is asked
     before each episode: True abandons the evaluation (Ctrl-C must not wait for tens of
-    episodes) and returns None, since a part of the episodes is not the eval."""
+    episodes) and returns None, since a part of the episodes is not the eval.
+    ``video_size``: camera side of the video frames in pixels (0 = the observation's)."""
     returns, successes, lengths, frames = [], [], [], []
     for i in range(num_episodes):
         if should_stop is not None and should_stop():
@@ -106,12 +108,12 @@ def evaluate(
         agent.begin_episode()
         done, ret, n = False, 0.0, 0
         if video_path is not None and i == 0:
-            frames.append(env.render())
+            frames.append(env.render(video_size or None))
         while not done:
             obs, r, term, trunc, info = env.step(agent.act(obs, deterministic=True))
             ret, n, done = ret + r, n + 1, term or trunc
             if video_path is not None and i == 0:
-                frames.append(env.render())
+                frames.append(env.render(video_size or None))
         returns.append(ret)
         successes.append(float(episode_success(info)))
         lengths.append(n)
@@ -406,6 +408,7 @@ class Trainer:
                 video,
                 bar.update,
                 self._stop_requested,
+                t_cfg.video_size,
             )
         finally:
             bar.close()

@@ -63,6 +63,15 @@ def test_observation_contract(env):
     assert not np.array_equal(obs[:3], obs[3:])
 
 
+def test_video_frames_render_larger_without_touching_the_observations(env):
+    obs, _ = env.reset(seed=2)
+    frame = env.render(256)
+    assert frame.shape == (256, 512, 3)
+    assert env.render().shape == (SIZE, 2 * SIZE, 3)
+    again, _ = env.reset(seed=2)
+    assert np.array_equal(again, obs)
+
+
 def test_reset_is_deterministic_per_seed(env):
     o1, i1 = env.reset(seed=7)
     o2, i2 = env.reset(seed=7)

@@ -92,6 +92,22 @@ def test_images_upright_red_cube_where_camera_projects_it(lift64):
     assert row > 32
 
 
+def test_video_frames_render_larger_without_touching_the_observations(lift64):
+    obs, _ = lift64.reset(seed=5)
+    zero = np.zeros(7, np.float32)
+    before, *_ = lift64.step(zero)
+    frame = lift64.render(256)
+    assert frame.shape == (256, 512, 3) and frame.dtype == np.uint8
+    assert lift64.render().shape == (64, 128, 3)  # the observation's size, as before
+    # the cube shows at video size (a few hundred red pixels in the front view)
+    red = (frame[..., 0] > 100) & (frame[..., 0] > frame[..., 1] + 50)
+    assert red[:, :256].sum() > 50
+    after, *_ = lift64.step(zero)
+    # a near-still scene renders as before: the video render left the observations alone
+    # (a second GL context spoiled them: mean |diff| ~100)
+    assert np.abs(after.astype(int) - before).mean() < 3
+
+
 def test_sparse_reward_and_truncation():
     env = make_env("lift", image_size=32, seed=0, max_steps=5)
     obs, info = env.reset(seed=0)

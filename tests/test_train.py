@@ -127,7 +127,8 @@ def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
     import imageio.v2 as imageio
 
     frames = imageio.mimread(video)
-    assert frames[0].shape == (32, 64, 3)  # both 32 px cameras side by side
+    # both cameras side by side, drawn again at train.video_size (the agent saw 32 px)
+    assert frames[0].shape == (256, 512, 3)
     assert len(frames) >= 2
 
     # a longer run stopped by SIGTERM checkpoints where it was and resumes from there

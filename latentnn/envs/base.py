@@ -18,6 +18,15 @@ MAX_IMAGE_SIZE = 256
 ACTION_DIM = 7
 
 
+def enlarge(frames: list[np.ndarray], size: int) -> list[np.ndarray]:
+    """Each uint8 [H, W, 3] frame repeated to about ``size`` pixels (an integer factor)."""
+    out = []
+    for f in frames:
+        k = max(1, round(size / f.shape[0]))
+        out.append(np.repeat(np.repeat(f, k, axis=0), k, axis=1))
+    return out
+
+
 def check_image_size(image_size: int) -> int:
     """Return ``image_size`` if supported, else raise one clear error."""
     if (
@@ -139,10 +148,21 @@ class PixelTaskEnv(gym.Env):
         self._episode_success = self._episode_success or success
         return reward, terminated, truncated
 
-    def render(self) -> np.ndarray:
-        """Both cameras side by side, uint8 ``[H, 2W, 3]`` (for videos)."""
-        frames = self._last_frames if self._last_frames is not None else self._render_cameras()
+    def render(self, size: int | None = None) -> np.ndarray:
+        """Both cameras side by side, uint8 ``[S, 2S, 3]`` (for videos). ``size``: render
+        them at S = ``size`` pixels instead of the observation's size (what the agent sees
+        is unchanged)."""
+        if size and size != self.image_size:
+            frames = self._render_cameras_at(size)
+        else:
+            frames = self._last_frames if self._last_frames is not None else self._render_cameras()
         return np.concatenate(frames, axis=1)
+
+    def _render_cameras_at(self, size: int) -> list[np.ndarray]:
+        """The two cameras at ``size`` pixels. Tasks that can render again override it;
+        by default the observation's frames, enlarged (nearest neighbour)."""
+        frames = self._last_frames if self._last_frames is not None else self._render_cameras()
+        return enlarge(frames, size)
 
     # ---- helpers ----------------------------------------------------------
     def _observe(self) -> np.ndarray:

@@ -52,24 +52,25 @@ class FakeImageEnv(PixelTaskEnv):
     def _ground_truth(self) -> dict[str, np.ndarray]:
         return {"pos": self.pos.copy(), "goal": self.goal.copy()}
 
-    def _pixel(self, xy: np.ndarray, centre: np.ndarray, half_width: float) -> np.ndarray:
-        """Map world ``xy`` to (row, col); row 0 is the top (max y)."""
-        s = self.image_size
+    def _pixel(self, xy: np.ndarray, centre: np.ndarray, half_width: float, s: int) -> np.ndarray:
+        """Map world ``xy`` to (row, col) in an ``s``-pixel image; row 0 is the top."""
         col = (xy[0] - centre[0] + half_width) / (2 * half_width) * (s - 1)
         row = (centre[1] + half_width - xy[1]) / (2 * half_width) * (s - 1)
         return np.array([row, col])
 
-    def _draw(self, centre: np.ndarray, half_width: float) -> np.ndarray:
-        s = self.image_size
+    def _draw(self, centre: np.ndarray, half_width: float, s: int) -> np.ndarray:
         img = np.full((s, s, 3), 40, dtype=np.uint8)
         rows, cols = np.mgrid[0:s, 0:s]
-        g = self._pixel(self.goal, centre, half_width)
+        g = self._pixel(self.goal, centre, half_width, s)
         r_goal = GOAL_RADIUS / (2 * half_width) * s
         img[(rows - g[0]) ** 2 + (cols - g[1]) ** 2 <= r_goal**2] = (40, 200, 40)
-        p = self._pixel(self.pos, centre, half_width)
+        p = self._pixel(self.pos, centre, half_width, s)
         r_pt = max(1.5, 0.06 / (2 * half_width) * s)
         img[(rows - p[0]) ** 2 + (cols - p[1]) ** 2 <= r_pt**2] = (255, 255, 255)
         return img
 
     def _render_cameras(self) -> list[np.ndarray]:
-        return [self._draw(np.zeros(2), 1.1), self._draw(self.pos, 0.5)]
+        return self._render_cameras_at(self.image_size)
+
+    def _render_cameras_at(self, size: int) -> list[np.ndarray]:
+        return [self._draw(np.zeros(2), 1.1, size), self._draw(self.pos, 0.5, size)]

@@ -451,6 +451,19 @@ class PointMazeEnv(PixelTaskEnv):
         }
 
     def _render_cameras(self) -> list[np.ndarray]:
+        return self._render_with(self._renderer)
+
+    def _render_cameras_at(self, size: int) -> list[np.ndarray]:
+        """Video frames from a second renderer of ``size`` pixels (made on first use)."""
+        size = min(size, self.model.vis.global_.offwidth, self.model.vis.global_.offheight)
+        video = getattr(self, "_video_renderer", None)
+        if video is None or video.width != size:
+            if video is not None:
+                video.close()
+            video = self._video_renderer = mujoco.Renderer(self.model, size, size)
+        return self._render_with(video)
+
+    def _render_with(self, renderer) -> list[np.ndarray]:
         frames = []
         ball = np.array([*self.data.qpos[:2], 0.0])
         for cam, lookat, extent in (
@@ -460,14 +473,15 @@ class PointMazeEnv(PixelTaskEnv):
             cam.lookat[:] = lookat
             # for an orthographic free camera, fovy is the view height in metres
             self.model.vis.global_.fovy = extent
-            self._renderer.update_scene(self.data, camera=cam)
-            frames.append(self._renderer.render())
+            renderer.update_scene(self.data, camera=cam)
+            frames.append(renderer.render())
         return frames
 
     def close(self) -> None:
-        renderer = getattr(self, "_renderer", None)
-        if renderer is not None:
-            renderer.close()
+        for name in ("_renderer", "_video_renderer"):
+            renderer = getattr(self, name, None)
+            if renderer is not None:
+                renderer.close()
             self._renderer = None
         sim = getattr(self, "_sim", None)
         if sim is not None:

@@ -208,6 +208,20 @@ class RobosuiteTaskEnv(PixelTaskEnv):
             raise LatentnnError("call reset() before step() or render()")
         return [np.ascontiguousarray(self._obs[key]) for key in self._image_keys]
 
+    def _render_cameras_at(self, size: int) -> list[np.ndarray]:
+        """Video frames at ``size`` pixels from robosuite's own offscreen context (a second
+        GL context would leave it non-current and spoil the observations that follow); its
+        buffer grows to ``size`` once, which leaves the observations' pixels as they were."""
+        sim = self._env.sim
+        ctx = sim._render_context_offscreen
+        if min(ctx.con.offWidth, ctx.con.offHeight) < size:
+            ctx.update_offscreen_size(size, size)
+        # sim.render reads bottom-up (OpenGL): flip to upright like the observations
+        return [
+            np.ascontiguousarray(sim.render(width=size, height=size, camera_name=name)[::-1])
+            for name in self.camera_names
+        ]
+
     def _is_success(self) -> bool:
         return bool(self._env._check_success())
 

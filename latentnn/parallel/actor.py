@@ -172,6 +172,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
                     video,
                     lambda done: send(("eval_episode", done)),
                     ch.stop.is_set,
+                    t_cfg.video_size,
                 )
                 if metrics is None:  # stopped during the evaluation
                     break

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from latentnn.config import RobotConfig
-from latentnn.envs.base import PixelTaskEnv
+from latentnn.envs.base import PixelTaskEnv, enlarge
 from latentnn.errors import LatentnnError
 from latentnn.robot import protocol
 from latentnn.robot.client import RobotClient, RobotError, RobotRefused, RobotTimeout
@@ -329,10 +329,13 @@ class RobotEnv(PixelTaskEnv):
             "robot": {"fault": fault},
         }
 
-    def render(self) -> np.ndarray:
+    def render(self, size: int | None = None) -> np.ndarray:
+        """The server's last two frames side by side; with ``size``, enlarged to about that
+        many pixels (the server renders at the observation size only)."""
         if self._last_frames is None:
             raise LatentnnError("call reset() before render()")
-        return np.concatenate(self._last_frames, axis=1)
+        frames = enlarge(self._last_frames, size) if size else self._last_frames
+        return np.concatenate(frames, axis=1)
 
 
 def _make_detector(name: str):
