@@ -78,6 +78,8 @@ def test_file_layout_is_robomimic_style(demo_file, demos):
         data = f["data"]
         args = json.loads(data.attrs["env_args"])
         assert args["env_name"] == "fake" and "env_kwargs" in args
+        # not a robosuite task: robomimic's env_args repeat ours
+        assert json.loads(data.attrs["latentnn_env_args"]) == args
         assert int(data.attrs["total"]) == sum(e.length for e in demos[0])
         g = data["demo_0"]
         t = ep.length

@@ -108,6 +108,35 @@ def test_video_frames_render_larger_without_touching_the_observations(lift64):
     assert np.abs(after.astype(int) - before).mean() < 3
 
 
+@pytest.mark.parametrize(
+    "task, robosuite_name", [("lift", "Lift"), ("move_can", "CentredCanPickPlace")]
+)
+def test_demo_files_carry_robomimics_env_args(tmp_path, task, robosuite_name):
+    """A robomimic user rebuilds the env from env_args (robosuite type 1, env name, kwargs);
+    latentnn reads its own latentnn_env_args."""
+    import json
+
+    import h5py
+    import robosuite
+
+    from latentnn.demos.collect import collect_demos
+    from latentnn.demos.io import load_demos, save_demos
+
+    episodes, _ = collect_demos("fake", 1, image_size=32, seed=0)  # only the metadata matters
+    path = tmp_path / "demos.hdf5"
+    save_demos(path, episodes, task=task, image_size=32, camera_names=CAMERAS)
+    with h5py.File(path, "r") as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        ours = json.loads(f["data"].attrs["latentnn_env_args"])
+    assert (args["env_name"], args["type"]) == (robosuite_name, 1) and ours["env_name"] == task
+    kw = args["env_kwargs"]
+    assert kw["camera_names"] == list(CAMERAS) and kw["camera_heights"] == 32
+    assert kw["controller_configs"]["body_parts"]["right"]["type"] == "OSC_POSE"
+    # the name is one robosuite knows (move_can: registered by importing our task module)
+    assert robosuite_name in robosuite.environments.base.REGISTERED_ENVS
+    assert load_demos(path, task=task)[1]["task"] == task
+
+
 def test_sparse_reward_and_truncation():
     env = make_env("lift", image_size=32, seed=0, max_steps=5)
     obs, info = env.reset(seed=0)

@@ -2,8 +2,9 @@
 
 Layout (one group per trajectory ``o_0, a_0, ..., a_{T-1}, o_T``)::
 
-    data/                         attrs: env_args (JSON), total, latentnn_image_size,
-                                         latentnn_cameras (JSON list), latentnn_r_done
+    data/                         attrs: env_args (JSON), latentnn_env_args (JSON), total,
+                                         latentnn_image_size, latentnn_cameras (JSON list),
+                                         latentnn_r_done
     data/demo_{i}/                attrs: num_samples = T
         obs/<camera>_image        uint8   [T, H, W, 3]  o_0 .. o_{T-1}, one per camera
         next_obs/<camera>_image   uint8   [T, H, W, 3]  o_1 .. o_T
@@ -14,10 +15,13 @@ Layout (one group per trajectory ``o_0, a_0, ..., a_{T-1}, o_T``)::
         next_states               float64 [T, S] state of o_1 .. o_T
 
 robomimic keeps ``T`` rows of ``states``; we add ``next_states`` (mirroring
-``next_obs``) so the final state round-trips. ``env_args`` is
-``{"env_name": task, "type": "latentnn", "env_kwargs": {...}}``: the type says
-the env is rebuilt with ``latentnn.envs.make_env(env_name, **env_kwargs)``, not
-robomimic's env utilities.
+``next_obs``) so the final state round-trips. ``latentnn_env_args`` is
+``{"env_name": task, "type": "latentnn", "env_kwargs": {...}}``: the env is rebuilt with
+``latentnn.envs.make_env(env_name, **env_kwargs)``. ``env_args`` is robomimic's for the
+robosuite tasks (env type 1, robosuite's env name and the kwargs our task passes it:
+``robosuite_tasks.robomimic_env_args``), so robomimic's env utilities rebuild the env;
+for the other tasks it repeats ``latentnn_env_args`` (files written before
+``latentnn_env_args`` existed have only that).
 
 ``load_demos`` also reads robomimic datasets made elsewhere: cameras come from
 ``env_args.env_kwargs.camera_names`` or are inferred (two uint8 ``[T, H, W, 3]``
@@ -101,9 +105,9 @@ def save_demos(
     try:
         with h5py.File(tmp, "w") as f:
             data = f.create_group("data")
-            data.attrs["env_args"] = json.dumps(
-                {"env_name": task, "type": ENV_TYPE, "env_kwargs": env_kwargs}
-            )
+            ours = {"env_name": task, "type": ENV_TYPE, "env_kwargs": env_kwargs}
+            data.attrs["latentnn_env_args"] = json.dumps(ours)
+            data.attrs["env_args"] = json.dumps(_robomimic_env_args(task, image_size) or ours)
             data.attrs["total"] = int(sum(ep.length for ep in episodes))
             data.attrs["latentnn_image_size"] = int(image_size)
             data.attrs["latentnn_cameras"] = json.dumps(list(camera_names))
@@ -118,6 +122,14 @@ def save_demos(
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def _robomimic_env_args(task: str, image_size: int) -> dict | None:
+    if task not in ROBOSUITE_NAMES:
+        return None
+    from latentnn.envs.robosuite_tasks import robomimic_env_args
+
+    return robomimic_env_args(task, image_size)
 
 
 def _write_episode(g: h5py.Group, ep: Episode, camera_names: tuple[str, str]) -> None:
@@ -222,9 +234,10 @@ def _read(
         raise LatentnnError(f"{path}: no 'data' group; not a robomimic-style demo file")
     data = f["data"]
     keys = _demo_keys(data, path)
-    env_args = _json_attr(data.attrs, "env_args", path)
-    env_args = env_args if isinstance(env_args, dict) else None
     ours = "latentnn_cameras" in data.attrs
+    key = "latentnn_env_args" if "latentnn_env_args" in data.attrs else "env_args"
+    env_args = _json_attr(data.attrs, key, path)
+    env_args = env_args if isinstance(env_args, dict) else None
     file_task = env_args.get("env_name") if env_args else None
     if task is not None and file_task is not None and not _same_task(task, file_task):
         raise LatentnnError(

@@ -15,6 +15,7 @@ twice, and 4x MSAA roughly doubles the cost again under software (Mesa) EGL.
 
 from __future__ import annotations
 
+import importlib
 import logging
 import os
 from typing import Any
@@ -142,16 +143,18 @@ class RobosuiteTaskEnv(PixelTaskEnv):
         self._setup_task()
 
     # ---- construction ------------------------------------------------------
-    def _make_robosuite(self, overrides: dict[str, Any]):
+    @classmethod
+    def robosuite_kwargs(cls, image_size: int, overrides: dict[str, Any] | None = None) -> dict:
+        """The keyword arguments this task passes to ``robosuite_cls``."""
         kwargs: dict[str, Any] = dict(
             robots="Panda",
             controller_configs=_panda_osc_pose_config(),
             has_renderer=False,
             has_offscreen_renderer=True,
             use_camera_obs=True,
-            camera_names=list(self.camera_names),
-            camera_heights=self.image_size,
-            camera_widths=self.image_size,
+            camera_names=list(cls.camera_names),
+            camera_heights=image_size,
+            camera_widths=image_size,
             control_freq=CONTROL_FREQ,
             reward_shaping=False,
             ignore_done=True,
@@ -159,8 +162,12 @@ class RobosuiteTaskEnv(PixelTaskEnv):
             # a soft reset reuses the compiled model and GL context (ms, not s)
             hard_reset=False,
         )
-        kwargs.update(self.robosuite_defaults)
-        kwargs.update(overrides)
+        kwargs.update(cls.robosuite_defaults)
+        kwargs.update(overrides or {})
+        return kwargs
+
+    def _make_robosuite(self, overrides: dict[str, Any]):
+        kwargs = self.robosuite_kwargs(self.image_size, overrides)
         # robosuite renders bottom-up (OpenGL) unless told otherwise; the
         # convention is read once, when the camera sensors are built here.
         previous = rs_macros.IMAGE_CONVENTION
@@ -356,3 +363,22 @@ class MoveCanEnv(RobosuiteTaskEnv):
             "target_low": self._target_low.copy(),
             "target_high": self._target_high.copy(),
         }
+
+
+#: robomimic's env type of a robosuite env (robomimic.envs.env_base.EnvType.ROBOSUITE_TYPE)
+ROBOMIMIC_ROBOSUITE_TYPE = 1
+
+
+def robomimic_env_args(task: str, image_size: int) -> dict[str, Any]:
+    """robomimic's ``env_args`` for demos of ``task``: robosuite's env name and the kwargs
+    our task builds it with, so robomimic's ``EnvUtils.create_env_from_metadata`` rebuilds
+    it. move_can's class (the robot base centred between the bins) is registered with
+    robosuite when this module is imported."""
+    from latentnn.envs import TASKS
+
+    cls = getattr(importlib.import_module(TASKS[task][0]), TASKS[task][1])
+    return {
+        "env_name": cls.robosuite_cls.__name__,
+        "type": ROBOMIMIC_ROBOSUITE_TYPE,
+        "env_kwargs": cls.robosuite_kwargs(image_size),
+    }
