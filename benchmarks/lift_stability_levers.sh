@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Session-3 learning runs (benchmarks/results/stability/): two changes aimed at Lift success
+# Lift stability runs of 2026-12-15 (benchmarks/results/stability/): two changes aimed at Lift success
 # that does not hold once reached, each rad+is+vc on Lift with the cpu preset, 5 scripted
 # demos, 10k env steps, one `latentnn sweep` per run, the two lanes side by side on the 2 cores
-# (one torch thread each). The baseline is session 2's sweeps/main (benchmarks/learning_runs.sh),
+# (one torch thread each). The baseline is the 2026-12-15 ladder runs' sweeps/main (benchmarks/lift_pointmaze_ladder.sh),
 # copied (run folders only) to sweeps/s3/base so that one report compares all three. Then one
 # run alone on the machine (two torch threads) for the wall-clock to 80%. (The cpu preset turns
 # critic LayerNorm on since these runs; the flags below spell each variant out.)

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The learning runs recorded in benchmarks/results/learning.md and benchmarks/results/sweep/,
-# as they were started in session 2: one `latentnn sweep` per run, two at a time on the 2 cores
+# The learning runs recorded in benchmarks/results/lift_pointmaze_learning.md and benchmarks/results/lift_pointmaze_ladder_2026-12-15/,
+# as they were started on 2026-12-15: one `latentnn sweep` per run, two at a time on the 2 cores
 # (one torch thread each), all into one sweep folder. Curves, tables and statistics are then
 # made with `latentnn plot` and `latentnn report` on that folder.
 set -euo pipefail
@@ -22,5 +22,5 @@ $L sweep --tasks lift --methods rad+is+vc --seeds 0-1 --preset cpu --budget 1000
 (run lift rad 0 10000; run lift full 1 6000; run pointmaze rad+is+vc 0 5000
   run pointmaze rad+is 0 5000; run pointmaze full 1 5000) &
 wait
-$L plot --runs "$OUT" --out benchmarks/results/sweep
-$L report --runs "$OUT" --out benchmarks/results/sweep
+$L plot --runs "$OUT" --out benchmarks/results/lift_pointmaze_ladder_2026-12-15
+$L report --runs "$OUT" --out benchmarks/results/lift_pointmaze_ladder_2026-12-15
