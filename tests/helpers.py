@@ -52,6 +52,13 @@ def fake_buffer(cfg, num_steps: int = 200, num_demos: int = 3, seed: int = 0) ->
     return buf
 
 
+def fake_sequences(cfg, batch_size: int, horizon: int, seed: int = 0):
+    """A SeqBatch of ``batch_size`` sequences of ``horizon`` steps from ``fake_buffer``."""
+    buf = fake_buffer(cfg, num_steps=100)
+    slots = buf.sample_slots(batch_size, 0.5, np.random.default_rng(seed))
+    return buf.gather_sequences(slots, horizon)
+
+
 def train_args(demos, run_dir, *extra: str, method: str = "rad+is+vc") -> list[str]:
     """``latentnn train`` arguments (for ``latentnn.cli.main``): debug preset, fake task,
     no progress bar; ``extra`` flags are appended (a later flag wins)."""

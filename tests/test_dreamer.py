@@ -15,7 +15,7 @@ from latentnn.cli import main
 from latentnn.config import make_config
 from latentnn.errors import LatentnnError
 
-from .helpers import fake_buffer, train_args
+from .helpers import fake_sequences, train_args
 
 
 def dreamer_config(**overrides):
@@ -72,10 +72,8 @@ def test_imagination_rollout_shapes():
 
 def test_world_model_loss_falls_on_a_fixed_batch():
     cfg = dreamer_config()
-    buf = fake_buffer(cfg, num_steps=100)
     agent = dreamer_agent(cfg)
-    slots = buf.sample_slots(8, 0.5, np.random.default_rng(0))
-    batch = buf.gather_sequences(slots, cfg.dreamer.seq_len)
+    batch = fake_sequences(cfg, 8, cfg.dreamer.seq_len)
     before = [p.detach().clone() for p in agent.actor.parameters()]
     history = [agent.update(batch, 0) for _ in range(60)]
     image = [m["dreamer/image_loss"] for m in history]

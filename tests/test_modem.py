@@ -17,7 +17,7 @@ from latentnn.config import make_config
 from latentnn.demos.episode import Episode
 from latentnn.replay import ReplayBuffer
 
-from .helpers import fake_buffer, train_args
+from .helpers import fake_buffer, fake_sequences, train_args
 
 
 def modem_config(**overrides):
@@ -140,10 +140,8 @@ def test_behaviour_cloning_fits_the_demo_actions():
 
 def test_world_model_loss_falls_on_a_fixed_batch_and_only_pi_learns_from_q():
     cfg = modem_config()
-    buf = fake_buffer(cfg, num_steps=100)
     agent = modem_agent(cfg)
-    slots = buf.sample_slots(16, 0.5, np.random.default_rng(0))
-    batch = buf.gather_sequences(slots, cfg.modem.horizon)
+    batch = fake_sequences(cfg, 16, cfg.modem.horizon)
     encoder_before = [p.detach().clone() for p in agent.model.encoder.parameters()]
     history = [agent.update(batch, step=10) for _ in range(60)]
     loss = [m["modem/consistency_loss"] + m["modem/reward_loss"] for m in history]

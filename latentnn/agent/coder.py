@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from latentnn.agent.contrastive import BilinearScore, info_nce
+from latentnn.agent.pretrain import DemoSampler, Progress, pretrain_loop
 from latentnn.agent.sac import SACAgent, soft_update
 from latentnn.config import CoderConfig
 
@@ -65,25 +66,30 @@ class CoderAgent(SACAgent):
     # ---- pre-training on demonstrations -----------------------------------------------
     def pretrain(
         self,
-        sample_demos: Callable[[int, np.random.Generator], tuple[torch.Tensor, torch.Tensor]],
+        sample_demos: DemoSampler,
         rng: np.random.Generator,
-        progress: Callable[[int, dict[str, float]], None] | None = None,
+        progress: Progress | None = None,
         should_stop: Callable[[], bool] | None = None,
     ) -> dict[str, float]:
-        """Up to ``coder.pretrain_updates`` InfoNCE updates on demo observations
-        (``sample_demos(batch_size, rng)`` -> (uint8 [B, 6, H, W], actions): the
-        observations are used). Resumable: it counts
-        what is done (``pretrain_done``, checkpointed). Returns the last metrics."""
-        metrics: dict[str, float] = {}
-        batch = self.coder.batch_size
-        while self.pretrain_done < self.coder.pretrain_updates:
-            if should_stop is not None and should_stop():
-                break
-            metrics = self.contrastive_update(sample_demos(batch, rng)[0])
+        """Up to ``coder.pretrain_updates`` InfoNCE updates on demo observations (the
+        actions ``sample_demos`` returns are unused). Resumable: it counts what is done
+        (``pretrain_done``, checkpointed). Returns the last metrics."""
+
+        def update(obs: torch.Tensor, _actions: torch.Tensor) -> dict[str, float]:
+            metrics = self.contrastive_update(obs)
             self._follow_key()
-            self.pretrain_done += 1
-            if progress is not None:
-                progress(self.pretrain_done, metrics)
+            return metrics
+
+        self.pretrain_done, metrics = pretrain_loop(
+            update,
+            sample_demos,
+            self.coder.batch_size,
+            rng,
+            self.pretrain_done,
+            self.coder.pretrain_updates,
+            progress,
+            should_stop,
+        )
         return metrics
 
     # ---- RL with the auxiliary loss ---------------------------------------------------

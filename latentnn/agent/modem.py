@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from latentnn.agent.pretrain import DemoSampler, Progress, pretrain_loop
 from latentnn.agent.sac import soft_update
 from latentnn.agent.tdmpc import WorldModel, plan, planning_horizon, std_floor
 from latentnn.augment import center_crop, random_crop
@@ -135,20 +136,22 @@ class ModemAgent:
 
     def pretrain(
         self,
-        sample_demos: Callable[[int, np.random.Generator], tuple[torch.Tensor, torch.Tensor]],
+        sample_demos: DemoSampler,
         rng: np.random.Generator,
-        progress: Callable[[int, dict[str, float]], None] | None = None,
+        progress: Progress | None = None,
         should_stop: Callable[[], bool] | None = None,
     ) -> dict[str, float]:
         """Up to ``bc_total`` BC updates on demo (obs, action) batches; resumable."""
-        metrics: dict[str, float] = {}
-        while self.bc_done < self.bc_total:
-            if should_stop is not None and should_stop():
-                break
-            metrics = self.bc_update(*sample_demos(self.cfg.batch_size, rng))
-            self.bc_done += 1
-            if progress is not None:
-                progress(self.bc_done, metrics)
+        self.bc_done, metrics = pretrain_loop(
+            self.bc_update,
+            sample_demos,
+            self.cfg.batch_size,
+            rng,
+            self.bc_done,
+            self.bc_total,
+            progress,
+            should_stop,
+        )
         return metrics
 
     # ---- phases 2-3: the world model ----------------------------------------------
