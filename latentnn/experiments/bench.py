@@ -155,7 +155,7 @@ def one_camera_class(cls: type) -> type:
     elif cls.task.startswith("pointmaze"):
         attrs["_render_cameras"] = _pointmaze_top_camera
     elif cls.task == "fake":
-        attrs["_render_cameras"] = lambda self: [self._draw(np.zeros(2), 1.1)]
+        attrs["_render_cameras"] = lambda self: [self._draw(np.zeros(2), 1.1, self.image_size)]
     else:
         raise LatentnnError(f"bench: no one-camera variant of task {cls.task!r}")
     return type(f"{cls.__name__}OneCamera", (cls,), attrs)
