@@ -222,3 +222,39 @@ def test_kill9_of_the_server_ends_training_with_one_line_and_it_resumes(tmp_path
         train.kill()
         server.kill()
         server.wait(10)
+
+
+@pytest.mark.robosuite
+def test_scripted_lift_demos_replay_through_a_simulated_robot_server():
+    """The simulated arm applies each delta to its measured pose, as the in-process env
+    does: a scripted Lift demo recorded in-process replays to success through the server."""
+    pytest.importorskip("robosuite")
+    from latentnn.config import RobotConfig
+    from latentnn.demos.collect import collect_demos
+    from latentnn.robot.env import RobotEnv
+    from latentnn.robot.safety import SIM_LIMITS
+    from latentnn.robot.sim_arm import SimArm
+
+    episodes, _ = collect_demos("lift", 2, image_size=32, seed=0)
+    arm = SimArm("lift", image_size=32)
+    assert arm.tracks_measured
+    try:
+        with serving(arm=arm, limits=SIM_LIMITS) as server:
+            env = RobotEnv(
+                32,
+                max_steps=40,
+                robot=RobotConfig(address=server.address, sim_task="lift", timeout_s=5.0),
+            )
+            try:
+                for k, ep in enumerate(episodes):
+                    env.reset(seed=k)  # the seed collect_demos used for attempt k
+                    for a in ep.actions:
+                        _, _, term, trunc, info = env.step(a)
+                        assert info["robot"]["status"] == "ok"  # nothing clipped
+                        if term or trunc:
+                            break
+                    assert term and info["success"], f"demo {k} did not replay to success"
+            finally:
+                env.close()
+    finally:
+        arm.close()

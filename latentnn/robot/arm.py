@@ -17,6 +17,12 @@ import numpy as np
 class Arm(abc.ABC):
     #: settings the client must share (image size, cameras); part of the config hash
     config: dict[str, Any] = {}
+    #: True where the controller keeps no equilibrium between steps (robosuite's OSC_POSE
+    #: aims each step from the measured pose): the server then reports and limits from
+    #: ``reference_pose`` after every move, so a client's delta applies to the measured
+    #: pose, as the same action does in-process. False (an impedance controller): from
+    #: the last pose sent, the equilibrium.
+    tracks_measured: bool = False
 
     @abc.abstractmethod
     def state(self) -> dict[str, Any]:

@@ -414,8 +414,9 @@ class RobotServer:
 
     def _reference(self) -> np.ndarray:
         """Where the next step is limited from: the last pose this server sent to the arm,
-        or (after start, reset or recover) the arm's own reference."""
-        if self._last_sent is not None:
+        or (after start, reset or recover, and always for an arm that ``tracks_measured``)
+        the arm's own reference."""
+        if self._last_sent is not None and not self.arm.tracks_measured:
             return self._last_sent
         return check_pose(self.arm.reference_pose())
 

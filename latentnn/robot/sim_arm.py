@@ -4,8 +4,11 @@ Poses are in the Panda's base frame (the robosuite world frame minus the base
 position; the base is not rotated in any of our tasks). A ``move`` is one
 10 Hz control step of the same OSC_POSE controller the in-process env uses:
 the target pose becomes the controller's delta from the measured pose, in
-its units (0.05 m, 0.5 rad), so an action sent through ``RobotEnv`` moves the
-arm as the same action does in-process. Frames are rendered here, server-side.
+its units (0.05 m, 0.5 rad). The arm ``tracks_measured``: the server reports the
+measured pose as the commanded one after each move, so ``RobotEnv`` applies the next
+delta to it and an action moves the arm as the same action does in-process (scripted
+demos recorded in-process replay through the server). Frames are rendered here,
+server-side.
 """
 
 from __future__ import annotations
@@ -20,6 +23,10 @@ from latentnn.robot.safety import quat_conj, quat_mul, quat_normalize, quat_to_r
 
 
 class SimArm(Arm):
+    # robosuite's OSC_POSE has no equilibrium that outlasts a step: each move aims from
+    # the measured pose, so deltas must be applied to it (demos then replay as in-process)
+    tracks_measured = True
+
     def __init__(self, task: str, image_size: int = 64, seed: int | None = None) -> None:
         self.env = make_env(task, image_size=image_size, seed=seed)
         if not hasattr(self.env, "robosuite_env"):
