@@ -17,6 +17,7 @@ UPS=${UPS:-10}
 METHOD=${METHOD:-full}
 OUT=${OUT:-runs/robot_sim}
 PORT=${PORT:-5599}
+ENVS=${ENVS:-server inprocess}  # which of the two to run (both by default)
 PY=${PY:-.venv/bin/python}
 LN=${LN:-.venv/bin/latentnn}
 [ -f demos/lift.hdf5 ] || $LN collect --task lift --num-demos 5 --out demos/lift.hdf5
@@ -30,18 +31,22 @@ for seed in $SEEDS; do
           --steps "$STEPS" --no-progress --train.mode async --train.updates-per-step "$UPS"
           --train.num-threads 1 --env.max-steps 40)
   port=$((PORT + seed))
-  $LN robot-server --sim lift --port "$port" --fault-latency-s "$LATENCY" \
-    --session-timeout-s 60 > "/tmp/robot_sim_server$seed.log" 2>&1 &
-  servers+=($!)
   srv="$OUT/server/seed$seed"
   inp="$OUT/inprocess/seed$seed"
-  $LN train --task robot --robot.address "tcp://127.0.0.1:$port" \
-    --robot.sim-task lift --robot.timeout-s 5 --run-dir "$srv" $(resume "$srv") \
-    "${common[@]}" >> "$srv.log" 2>&1 &
-  pids+=($!)
-  $LN train --task lift --run-dir "$inp" $(resume "$inp") "${common[@]}" \
-    >> "$inp.log" 2>&1 &
-  pids+=($!)
+  if [[ " $ENVS " == *" server "* ]]; then
+    $LN robot-server --sim lift --port "$port" --fault-latency-s "$LATENCY" \
+      --session-timeout-s 60 > "/tmp/robot_sim_server$seed.log" 2>&1 &
+    servers+=($!)
+    $LN train --task robot --robot.address "tcp://127.0.0.1:$port" \
+      --robot.sim-task lift --robot.timeout-s 5 --run-dir "$srv" $(resume "$srv") \
+      "${common[@]}" >> "$srv.log" 2>&1 &
+    pids+=($!)
+  fi
+  if [[ " $ENVS " == *" inprocess "* ]]; then
+    $LN train --task lift --run-dir "$inp" $(resume "$inp") "${common[@]}" \
+      >> "$inp.log" 2>&1 &
+    pids+=($!)
+  fi
 done
 status=0
 for p in "${pids[@]}"; do wait "$p" || status=1; done
