@@ -36,7 +36,7 @@ def write_curves(curves: dict[str, list], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    grid = stats.common_grid([s for runs in curves.values() for s, _ in runs])
+    grid = stats.common_grid([s for runs in curves.values() for s, _ in runs], num=24)
     fig, ax = plt.subplots(figsize=(6, 4))
     lines = ["step,env,mean,std,n"]
     for env, runs in sorted(curves.items()):
