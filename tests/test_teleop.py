@@ -426,7 +426,8 @@ def test_cli_records_a_demo_from_a_udp_pose_stream(tmp_path):
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         # 100 Hz poses, 1.25 cm along x and y each: ~0.5 action units per 20 ms step
-        deadline, k = time.monotonic() + 20.0, 0
+        # the subprocess must import torch first: seconds on an idle machine, more when loaded
+        deadline, k = time.monotonic() + 60.0, 0
         while proc.poll() is None and time.monotonic() < deadline:
             msg = {
                 "t": k * 0.01,
