@@ -35,7 +35,7 @@ for seed in $SEEDS; do
   inp="$OUT/inprocess/seed$seed"
   if [[ " $ENVS " == *" server "* ]]; then
     $LN robot-server --sim lift --port "$port" --fault-latency-s "$LATENCY" \
-      --session-timeout-s 60 > "/tmp/robot_sim_server$seed.log" 2>&1 &
+      --session-timeout-s 60 > "/tmp/robot_sim_server$port.log" 2>&1 &
     servers+=($!)
     $LN train --task robot --robot.address "tcp://127.0.0.1:$port" \
       --robot.sim-task lift --robot.timeout-s 5 --run-dir "$srv" $(resume "$srv") \
