@@ -14,7 +14,15 @@ from typing import Any
 
 from latentnn.errors import LatentnnError
 
+
 #: the paper's ablation ladder (the default grid of sweeps and benchmarks)
+def linear_schedule(start: float, end: float, steps: int, t: int) -> float:
+    """``start`` at t = 0, moving linearly to ``end`` at t = ``steps`` and staying there
+    (``end`` throughout when ``steps`` <= 0)."""
+    frac = min(1.0, t / steps) if steps > 0 else 1.0
+    return start + frac * (end - start)
+
+
 LADDER = ("rad", "rad+is", "rad+is+vc", "full")
 #: the ladder and the paper's baselines
 METHODS = (*LADDER, "coder", "modem", "dreamerv2")
@@ -306,8 +314,9 @@ class ReplayConfig:
         """p_d at env step ``step`` (the decay schedule, when one is set)."""
         if self.demo_fraction_end < 0:
             return self.demo_fraction
-        frac = min(1.0, step / self.demo_decay_steps) if self.demo_decay_steps else 1.0
-        return self.demo_fraction + frac * (self.demo_fraction_end - self.demo_fraction)
+        return linear_schedule(
+            self.demo_fraction, self.demo_fraction_end, self.demo_decay_steps, step
+        )
 
 
 @dataclass

@@ -33,7 +33,7 @@ class Agent(Protocol):
     pretrain_progress: tuple[int, int]  # (done, total) pre-training updates before RL
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
-    def begin_episode(self) -> None: ...  # optional (``begin_episode`` below)
+    def begin_episode(self) -> None: ...  # planners and recurrent models reset here
     def acting_modules(self) -> dict[str, torch.nn.Module]: ...
     def update(self, batch: Any, step: int) -> dict[str, float]: ...
     def state_dict(self) -> dict: ...
@@ -105,7 +105,7 @@ def evaluate(
         if should_stop is not None and should_stop():
             return None
         obs, info = env.reset(seed=seed + i)
-        begin_episode(agent)
+        agent.begin_episode()
         done, ret, n = False, 0.0, 0
         if video_path is not None and i == 0:
             frames.append(env.render(video_size or None))
@@ -126,14 +126,6 @@ def evaluate(
         "eval/return": float(np.mean(returns)),
         "eval/episode_length": float(np.mean(lengths)),
     }
-
-
-def begin_episode(agent) -> None:
-    """Tell the agent an episode starts (planners and recurrent models reset their state);
-    an agent without ``begin_episode`` keeps none."""
-    begin = getattr(agent, "begin_episode", None)
-    if begin is not None:
-        begin()
 
 
 def episode_success(info: dict) -> bool:
@@ -305,7 +297,7 @@ class Trainer:
     def _start_episode(self) -> np.ndarray:
         seed = self.cfg.train.seed * 100_003 + self.counters.episode
         obs, _ = self.env.reset(seed=seed)
-        begin_episode(self.agent)
+        self.agent.begin_episode()
         self.buffer.start_episode(obs)
         return obs
 

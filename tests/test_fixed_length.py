@@ -16,6 +16,9 @@ class Straight:
     def act(self, obs, deterministic=False):
         return np.array([1, 1, 0, 0, 0, 0, 0], np.float32)
 
+    def begin_episode(self):
+        pass
+
 
 def test_success_does_not_terminate_but_counts():
     env = make_env("fake", image_size=32, seed=0, start_noise=0.0, max_steps=12)

@@ -29,7 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from latentnn.agent.rssm import WorldModel, elu_mlp
+from latentnn.agent.networks import elu_mlp
+from latentnn.agent.rssm import MLP_LAYERS, WorldModel
 from latentnn.config import DreamerConfig
 from latentnn.replay import SeqBatch
 
@@ -42,7 +43,7 @@ class Actor(nn.Module):
 
     def __init__(self, feat_dim: int, action_dim: int, hidden: int) -> None:
         super().__init__()
-        self.net = elu_mlp(feat_dim, hidden, 2 * action_dim)
+        self.net = elu_mlp(feat_dim, hidden, 2 * action_dim, MLP_LAYERS)
         self._raw_init = float(np.log(np.exp(INIT_STD) - 1.0))
 
     def forward(
@@ -86,7 +87,7 @@ class DreamerAgent:
         self.model = WorldModel(obs_shape, action_dim, cfg).to(device)
         f = self.model.rssm.feat_dim
         self.actor = Actor(f, action_dim, cfg.mlp_dim).to(device)
-        self.critic = elu_mlp(f, cfg.mlp_dim, 1).to(device)
+        self.critic = elu_mlp(f, cfg.mlp_dim, 1, MLP_LAYERS).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
 
         def adam(params, lr):

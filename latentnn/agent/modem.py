@@ -169,12 +169,12 @@ class ModemAgent:
             q_next = torch.min(*self.target.q(z_next, a_next))
             td = reward + self.gamma * (1.0 - batch.terminated) * q_next
         z = self._encode(model, self._crop(batch.obs[0]))
-        zs = [z.detach()]
+        zs = []  # the latents the prior learns from: z_0 .. z_{H-1}
         consistency = rew_loss = value = 0.0
         for t in range(horizon):
+            zs.append(z.detach())
             q1, q2 = model.q(z, batch.action[t])
             z, r_hat = model.next(z, batch.action[t])
-            zs.append(z.detach())
             w = (c.rho**t) * batch.mask[t]
             consistency = consistency + w * ((z - z_goal[t]) ** 2).mean(-1).clamp(max=LOSS_CAP)
             rew_loss = rew_loss + w * ((r_hat - reward[t]) ** 2).clamp(max=LOSS_CAP)
@@ -188,7 +188,7 @@ class ModemAgent:
             self.optim.param_groups[0]["params"], c.grad_clip
         )
         self.optim.step()
-        pi_loss = self._update_policy(zs[:-1], batch.mask)
+        pi_loss = self._update_policy(zs, batch.mask)
         self.num_updates += 1
         model.updates.fill_(self.num_updates)
         model.env_step.fill_(step)
@@ -200,7 +200,7 @@ class ModemAgent:
             "modem/value_loss": float(value.detach().mean()),
             "modem/pi_loss": pi_loss,
             "modem/grad_norm": float(grad_norm),
-            "modem/q_mean": float(td.mean()),
+            "modem/td_target": float(td.mean()),
             "modem/demo_share": float(batch.is_demo.float().mean()),
         }
 

@@ -66,6 +66,15 @@ class Encoder(nn.Module):
         return self.head(x.flatten(1))
 
 
+def elu_mlp(d_in: int, hidden: int, d_out: int, layers: int = 2) -> nn.Sequential:
+    """``layers`` hidden Linear + ELU layers of width ``hidden``, then a Linear to ``d_out``
+    (the world-model baselines' MLPs: TD-MPC's have 2 hidden layers, DreamerV2's 4)."""
+    mods: list[nn.Module] = []
+    for i in range(layers):
+        mods += [nn.Linear(d_in if i == 0 else hidden, hidden), nn.ELU()]
+    return nn.Sequential(*mods, nn.Linear(hidden, d_out))
+
+
 class Fp32Linear(nn.Linear):
     """A Linear that computes in fp32 even under autocast: with ``agent.mlp_bf16`` the
     hidden layers run in bf16, but Q values and the action mean / log-std keep fp32

@@ -15,14 +15,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from latentnn.agent.networks import elu_mlp
 from latentnn.config import DreamerConfig
 
-
-def elu_mlp(d_in: int, hidden: int, d_out: int, layers: int = 4) -> nn.Sequential:
-    mods: list[nn.Module] = []
-    for i in range(layers):
-        mods += [nn.Linear(d_in if i == 0 else hidden, hidden), nn.ELU()]
-    return nn.Sequential(*mods, nn.Linear(hidden, d_out))
+#: hidden layers of DreamerV2's reward, continue, actor and critic MLPs
+MLP_LAYERS = 4
 
 
 class ConvEncoder(nn.Module):
@@ -127,5 +124,5 @@ class WorldModel(nn.Module):
         self.rssm = RSSM(self.encoder.out_dim, action_dim, cfg)
         f = self.rssm.feat_dim
         self.decoder = ConvDecoder(f, c, size, cfg.cnn_depth)
-        self.reward = elu_mlp(f, cfg.mlp_dim, 1)
-        self.cont = elu_mlp(f, cfg.mlp_dim, 1)  # logit of "the episode continues"
+        self.reward = elu_mlp(f, cfg.mlp_dim, 1, MLP_LAYERS)
+        self.cont = elu_mlp(f, cfg.mlp_dim, 1, MLP_LAYERS)  # logit of "the episode continues"

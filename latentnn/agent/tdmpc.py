@@ -17,18 +17,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from latentnn.agent.networks import Encoder
-from latentnn.config import ModemConfig
-
-
-def elu_mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Linear(d_in, hidden),
-        nn.ELU(),
-        nn.Linear(hidden, hidden),
-        nn.ELU(),
-        nn.Linear(hidden, d_out),
-    )
+from latentnn.agent.networks import Encoder, elu_mlp
+from latentnn.config import ModemConfig, linear_schedule
 
 
 def q_head(d_in: int, hidden: int) -> nn.Sequential:
@@ -92,18 +82,13 @@ class WorldModel(nn.Module):
 
 def planning_horizon(cfg: ModemConfig, env_step: int) -> int:
     """1 at the start of interaction, growing linearly to ``cfg.horizon``."""
-    if cfg.horizon_ramp_steps <= 0:
-        return cfg.horizon
-    frac = min(1.0, env_step / cfg.horizon_ramp_steps)
-    return max(1, min(cfg.horizon, int(1 + frac * (cfg.horizon - 1))))
+    h = linear_schedule(1, cfg.horizon, cfg.horizon_ramp_steps, env_step)
+    return max(1, min(cfg.horizon, int(h)))
 
 
 def std_floor(cfg: ModemConfig, env_step: int) -> float:
     """The planner's smallest std: ``std_start`` decaying linearly to ``min_std``."""
-    if cfg.std_decay_steps <= 0:
-        return cfg.min_std
-    frac = min(1.0, env_step / cfg.std_decay_steps)
-    return cfg.std_start + frac * (cfg.min_std - cfg.std_start)
+    return linear_schedule(cfg.std_start, cfg.min_std, cfg.std_decay_steps, env_step)
 
 
 @torch.no_grad()

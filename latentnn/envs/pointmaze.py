@@ -482,7 +482,7 @@ class PointMazeEnv(PixelTaskEnv):
             renderer = getattr(self, name, None)
             if renderer is not None:
                 renderer.close()
-            self._renderer = None
+            setattr(self, name, None)
         sim = getattr(self, "_sim", None)
         if sim is not None:
             sim.close()

@@ -102,7 +102,7 @@ def actor_main(spec: ActorSpec, ch: Channels) -> None:
 def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     from latentnn.run import make_agent, make_task_env
     from latentnn.runtime import make_runtime
-    from latentnn.train import EVAL_SEED_BASE, begin_episode, episode_success, evaluate
+    from latentnn.train import EVAL_SEED_BASE, episode_success, evaluate
 
     cfg, t_cfg = spec.cfg, spec.cfg.train
     runtime = make_runtime(replace(t_cfg, num_threads=1))
@@ -118,7 +118,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
 
     def reset() -> np.ndarray:
         obs, _ = env.reset(seed=t_cfg.seed * 100_003 + episode)
-        begin_episode(agent)
+        agent.begin_episode()
         send(("reset", obs))
         return obs
 
