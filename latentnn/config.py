@@ -439,6 +439,9 @@ class TrainConfig:
     """Episodes per evaluation (deterministic actions)."""
     checkpoint_every: int = 2000
     """Write a checkpoint every this many env steps."""
+    checkpoint_minutes: float = 10.0
+    """Also write one when this much wall clock has passed since the last (0 = off), so a
+    slow run (a robot at ~0.5 s per step) loses at most this much to a crash."""
     log_every: int = 250
     """Write train/ metrics every this many env steps."""
     device: str = "auto"
@@ -745,6 +748,10 @@ def validate(cfg: Config) -> None:
         )
     if cfg.latent.cov_noise < 0 or cfg.latent.stop_mse < 0:
         raise LatentnnError("latent.cov_noise and latent.stop_mse must be >= 0")
+    if cfg.train.checkpoint_minutes < 0:
+        raise LatentnnError(
+            f"train.checkpoint_minutes must be >= 0, got {cfg.train.checkpoint_minutes}"
+        )
     if not 0.0 < cfg.agent.gamma < 1.0:
         raise LatentnnError(f"agent.gamma must be in (0, 1), got {cfg.agent.gamma}")
     for name, value in (

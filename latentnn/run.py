@@ -30,6 +30,7 @@ RESUMABLE_KEYS = {
     "train.num_threads",
     "train.log_every",
     "train.checkpoint_every",
+    "train.checkpoint_minutes",
     "train.video_every_evals",
     "train.video_size",
     "train.fast_cpu",

@@ -161,6 +161,7 @@ class Trainer:
         self._acc: dict[str, list[float]] = defaultdict(list)
         self._stop: _StopFlag | None = None  # set while run() is running
         self._tick = (time.perf_counter(), 0, 0)  # (time, step, updates) of the last flush
+        self._last_ckpt = (0, time.perf_counter())  # (step, time) of the last checkpoint
 
     # ---- checkpoint -------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -184,6 +185,16 @@ class Trainer:
     def checkpoint(self) -> None:
         self.counters.elapsed = time.perf_counter() - self._started
         save_checkpoint(self.run_dir, self.state_dict(), self.buffer)
+        self._last_ckpt = (self.counters.step, time.perf_counter())
+
+    def checkpoint_due(self) -> bool:
+        """``train.checkpoint_every`` env steps or ``train.checkpoint_minutes`` of wall
+        clock since the last checkpoint (or since this process started the run)."""
+        t_cfg, (step, at) = self.cfg.train, self._last_ckpt
+        minutes = (time.perf_counter() - at) / 60
+        return self.counters.step - step >= t_cfg.checkpoint_every or (
+            0 < t_cfg.checkpoint_minutes <= minutes
+        )
 
     # ---- loop ---------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -192,13 +203,13 @@ class Trainer:
         t_cfg = cfg.train
         self._started = time.perf_counter() - c.elapsed
         self._tick = (time.perf_counter(), c.step, self.agent.num_updates)
+        self._last_ckpt = (c.step, time.perf_counter())
         with _StopFlag() as stop:
             self._stop = stop
             self._maybe_pretrain()
             self._maybe_fit_model()
             obs = self._start_episode()
             ep_return, ep_len = 0.0, 0
-            last_ckpt = c.step
             while c.step < t_cfg.steps and stop.signum is None:
                 t0 = time.perf_counter()
                 if c.step < t_cfg.num_seed_steps:
@@ -225,9 +236,8 @@ class Trainer:
                         self._evaluate()
                         if self.reached_target():
                             break
-                    if c.step - last_ckpt >= t_cfg.checkpoint_every:
+                    if self.checkpoint_due():
                         self.checkpoint()
-                        last_ckpt = c.step
                     obs, ep_return, ep_len = self._start_episode(), 0.0, 0
                 if c.step % t_cfg.log_every == 0:
                     self._flush()

@@ -262,3 +262,34 @@ def test_an_evaluation_is_abandoned_between_episodes_when_asked_to_stop():
     assert done == [1, 2, 3]  # three whole episodes ran, then nothing was recorded
     full = evaluate(env, agent, 3, 0, should_stop=lambda: False)
     assert full is not None and 0.0 <= full["eval/success_rate"] <= 1.0
+
+
+def test_checkpoint_minutes_bounds_the_wall_clock_a_crash_can_lose(
+    tmp_path, fake_demos, monkeypatch
+):
+    trainers, saved_at = {}, {}
+    for minutes in (1e-9, 0.0):  # at every episode end / never by time
+        cfg = debug_config(
+            **{
+                "train.steps": 120,
+                "train.checkpoint_every": 10**6,  # never by steps
+                "train.checkpoint_minutes": minutes,
+            }
+        )
+        run = tmp_path / f"run{minutes}"
+        trainer = trainers[minutes] = build_trainer(cfg, fake_demos, run, progress=False)
+        steps, save = saved_at.setdefault(minutes, []), trainer.checkpoint
+
+        def counting_checkpoint(steps=steps, save=save, trainer=trainer):
+            steps.append(trainer.counters.step)
+            save()
+
+        monkeypatch.setattr(trainer, "checkpoint", counting_checkpoint)
+        trainer.run()
+        assert load_state(find_checkpoint(run))["counters"]["step"] == 120
+    periodic = saved_at[1e-9]
+    assert len(periodic) > 3 and periodic == sorted(periodic) and periodic[0] < 120
+    assert saved_at[0.0] == [120]  # only the one at the end of the budget
+    # writing checkpoints changes nothing in a sync run
+    a, b = (trainers[m].agent.critic.parameters() for m in (1e-9, 0.0))
+    assert all(np.array_equal(x.detach().numpy(), y.detach().numpy()) for x, y in zip(a, b))

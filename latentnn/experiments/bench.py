@@ -399,6 +399,7 @@ def bench_loop(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
                 "train.steps": s.loop_steps,
                 "train.eval_every": off,
                 "train.checkpoint_every": off,
+                "train.checkpoint_minutes": 0.0,
                 "train.num_threads": s.threads,
             }
             rates, fits = [], []

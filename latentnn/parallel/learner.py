@@ -57,6 +57,7 @@ class AsyncTrainer(Trainer):
         cfg, c = self.cfg, self.counters
         self._started = time.perf_counter() - c.elapsed
         self._tick = (time.perf_counter(), c.step, self.agent.num_updates)
+        self._last_ckpt = (c.step, time.perf_counter())
         # the actor takes one core; by default the learner the rest (an explicit
         # train.num_threads is the learner's own)
         if cfg.train.num_threads == 0:
@@ -113,7 +114,7 @@ class AsyncTrainer(Trainer):
 
     def _loop(self) -> None:
         c, t_cfg = self.counters, self.cfg.train
-        last_ckpt, last_log = c.step, c.step // t_cfg.log_every
+        last_log = c.step // t_cfg.log_every
         self._maybe_fit_model()
         while not self._stop_requested():
             self._drain(block=not self._may_update())
@@ -128,9 +129,8 @@ class AsyncTrainer(Trainer):
                 self._acc["time/update_ms"].append(1000 * (time.perf_counter() - t0))
             self._set_allowed()
             self._maybe_fit_model()
-            if self._episode_ended and c.step - last_ckpt >= t_cfg.checkpoint_every:
+            if self._episode_ended and self.checkpoint_due():
                 self.checkpoint()
-                last_ckpt = c.step
             self._episode_ended = False
             if c.step // t_cfg.log_every > last_log:  # crossed a multiple of log_every
                 self._flush()
