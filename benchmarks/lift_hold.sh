@@ -1,21 +1,48 @@
 #!/usr/bin/env bash
-# Issue 12's "success that holds" on Lift: rad+is+vc with 1-step (the paper's) vs 3-step
-# TD targets (replay.n_step), 5 seeds each, 20k env steps, cpu preset, async loop. Each
-# variant is its own resumable sweep under $OUT/<variant>/ (run it again to continue);
-# two runs at a time share the cores. Then:
-#   latentnn report --runs $OUT --target 'rad+is+vc [n3]' --out benchmarks/results/lift_hold
+# Issue 12's "success that holds" on Lift: rad+is+vc (cpu preset, critic LayerNorm, async
+# loop), 5 seeds, 20k env steps, the current default against each lever on the same seeds:
+#   base    the default (1-step TD targets, a' from the target encoder, tanh features)
+#   n3      3-step TD targets (replay.n_step 3)
+#   online  a' from the online encoder's features (agent.target_encoder false)
+#   notanh  no tanh on the RL features (agent.feature_tanh false; the authors' encoder)
+#   avg     evaluations act with Polyak averages of encoder and actor (eval_average_tau 0.01)
+# Each variant is its own resumable sweep under $OUT/<variant>/ (run it again to continue);
+# two sweeps at a time share the cores (one torch thread each), variants in the order of
+# VARIANTS. Then:
+#   latentnn report --runs $OUT --target 'rad+is+vc [base]' --out benchmarks/results/lift_hold
 #   latentnn plot --runs $OUT --out benchmarks/results/lift_hold
 # The target: every seed that reaches 0.8 stays >= 0.6 on every later eval, and the
-# median steps to 0.8 is no worse than the 1-step runs'.
+# median steps to 0.8 is no worse than the base runs'.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-sweeps/lift_hold}
 SEEDS=${SEEDS:-0-4}
 BUDGET=${BUDGET:-20000}
+VARIANTS=${VARIANTS:-base n3 online notanh avg}
 common=(--tasks lift --methods rad+is+vc --seeds "$SEEDS" --preset cpu --budget "$BUDGET"
         --num-demos 5 --demos-dir demos --workers 1 --threads-per-run 1 --train.mode async)
-nice -n 10 .venv/bin/latentnn sweep "${common[@]}" --out "$OUT/n1" --replay.n-step 1 \
-  > /tmp/lift_hold_n1.log 2>&1 &
-nice -n 10 .venv/bin/latentnn sweep "${common[@]}" --out "$OUT/n3" --replay.n-step 3 \
-  > /tmp/lift_hold_n3.log 2>&1 &
+flags() {
+  case $1 in
+    base) echo "" ;;
+    n3) echo "--replay.n-step 3" ;;
+    online) echo "--agent.target-encoder false" ;;
+    notanh) echo "--agent.feature-tanh false" ;;
+    avg) echo "--agent.eval-average-tau 0.01" ;;
+    *) echo "unknown variant $1" >&2; exit 2 ;;
+  esac
+}
+lane() {
+  for v in "$@"; do
+    # shellcheck disable=SC2046
+    nice -n 10 .venv/bin/latentnn sweep "${common[@]}" --out "$OUT/$v" $(flags "$v") \
+      > "/tmp/lift_hold_$v.log" 2>&1
+  done
+}
+read -ra vs <<< "$VARIANTS"
+odd=() even=()
+for i in "${!vs[@]}"; do
+  if (( i % 2 )); then odd+=("${vs[$i]}"); else even+=("${vs[$i]}"); fi
+done
+lane "${even[@]}" &
+[ ${#odd[@]} -gt 0 ] && lane "${odd[@]}" &
 wait

@@ -290,6 +290,10 @@ class AgentConfig:
     1024-wide heads); their output layers stay fp32, so Q keeps fp32 precision."""
     value_clip: bool = False
     """Clip TD targets to [r_live / (1 - gamma), r_done]; set by --method (vc)."""
+    eval_average_tau: float = 0.0
+    """> 0: evaluations act with Polyak averages of the encoder and the actor, moved at this
+    rate at every actor update (a policy smoothed over the last ~1 / tau actor updates);
+    training episodes keep the online networks. 0 = off (the paper)."""
 
 
 @dataclass
@@ -752,6 +756,10 @@ def validate(cfg: Config) -> None:
         raise LatentnnError(
             f"train.checkpoint_minutes must be >= 0, got {cfg.train.checkpoint_minutes}"
         )
+    if not 0.0 <= cfg.agent.eval_average_tau <= 1.0:
+        raise LatentnnError(
+            f"agent.eval_average_tau must be in [0, 1], got {cfg.agent.eval_average_tau}"
+        )
     if not 0.0 < cfg.agent.gamma < 1.0:
         raise LatentnnError(f"agent.gamma must be in (0, 1), got {cfg.agent.gamma}")
     for name, value in (
@@ -791,6 +799,10 @@ def validate(cfg: Config) -> None:
                 f"dreamerv2 needs a power-of-two env.image_size >= 16 (its conv encoder halves "
                 f"the image down to 4 x 4), got {e.image_size}"
             )
+    if cfg.train.method in ("modem", "dreamerv2") and cfg.agent.eval_average_tau > 0:
+        raise LatentnnError(
+            f"agent.eval_average_tau is a SAC setting; method {cfg.train.method} does not use it"
+        )
     m = cfg.modem
     if cfg.train.method == "modem":
         if r.n_step != 1:

@@ -184,3 +184,32 @@ def test_bf16_heads_keep_fp32_outputs():
         out = critic.q1[-1](x.bfloat16())
     ref = torch.nn.functional.linear(x.bfloat16().float(), critic.q1[-1].weight, critic.q1[-1].bias)
     assert out.dtype == torch.float32 and torch.allclose(out, ref)
+
+
+def test_eval_average_follows_the_actor_by_tau_and_evaluations_act_with_it(rng):
+    tau = 0.25
+    cfg = debug_config(**{"agent.eval_average_tau": tau, "agent.actor_update_every": 1})
+    agent = make_agent(cfg)
+    buf = fake_buffer(cfg)
+    assert set(agent.acting_modules()) == {"encoder", "actor", "eval_encoder", "eval_actor"}
+    avg_before = {n: params(getattr(agent, f"eval_{n}")) for n in ("encoder", "actor")}
+    agent.update(buf.sample(16, 0.15, rng), step=1)
+    for n, before in avg_before.items():  # avg <- avg + tau (online - avg), per actor update
+        online, avg = params(getattr(agent, n)), params(getattr(agent, f"eval_{n}"))
+        for b, a, p in zip(before, avg, online):
+            assert torch.allclose(a, b + tau * (p - b), atol=1e-6)
+        assert any(not torch.equal(a, p) for a, p in zip(avg, online))
+    obs = buf.frames[0]
+    x = center_crop(torch.as_tensor(obs)[None], cfg.env.crop_size)
+    with torch.no_grad():
+        expect = agent.eval_actor(agent.eval_encoder(x), deterministic=True)[0][0].numpy()
+        online = agent.actor(agent.encoder(x), deterministic=True)[0][0].numpy()
+    assert np.allclose(agent.act(obs, deterministic=True), expect, atol=1e-6)
+    assert not np.allclose(expect, online, atol=1e-4)  # the online pair acts otherwise
+    # checkpointed with the agent
+    other = make_agent(cfg, seed=1)
+    other.load_state_dict(copy.deepcopy(agent.state_dict()))
+    for a, b in zip(params(other.eval_actor), params(agent.eval_actor)):
+        assert torch.equal(a, b)
+    # off by default: no averaged copies, evaluations act with the online networks
+    assert make_agent(debug_config()).eval_actor is None

@@ -105,6 +105,11 @@ class SACAgent:
             device
         )
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        # agent.eval_average_tau: the averaged pair that evaluations act with
+        self.eval_encoder = self.eval_actor = None
+        if cfg.eval_average_tau > 0:
+            self.eval_encoder = copy.deepcopy(self.encoder).requires_grad_(False)
+            self.eval_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.log_alpha = torch.tensor(
             np.log(cfg.init_temperature), device=device, requires_grad=True
         )
@@ -123,7 +128,10 @@ class SACAgent:
 
     def acting_modules(self) -> dict[str, torch.nn.Module]:
         """The networks an async actor needs (their weights go to it after updates)."""
-        return {"encoder": self.encoder, "actor": self.actor}
+        nets = {"encoder": self.encoder, "actor": self.actor}
+        if self.eval_actor is not None:
+            nets.update(eval_encoder=self.eval_encoder, eval_actor=self.eval_actor)
+        return nets
 
     def begin_episode(self) -> None:
         """Called at every episode start; SAC keeps no per-episode state."""
@@ -149,13 +157,18 @@ class SACAgent:
     # ---- acting -------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """obs: uint8 [6, H, W] -> action float32 [A] in [-1, 1] (centre crop)."""
+        """obs: uint8 [6, H, W] -> action float32 [A] in [-1, 1] (centre crop).
+        ``deterministic`` (evaluation): the mean action, of the averaged networks when
+        ``eval_average_tau`` > 0."""
+        encoder, actor = self.encoder, self.actor
+        if deterministic and self.eval_actor is not None:
+            encoder, actor = self.eval_encoder, self.eval_actor
         x = torch.as_tensor(obs, device=self.device)[None]
         x = self._prep(center_crop(x, self.crop_size))
         with self._autocast():
-            feat = self.encoder(x).float()
+            feat = encoder(x).float()
         with self._autocast(heads=True):
-            action, _ = self.actor(feat, deterministic=deterministic)
+            action, _ = actor(feat, deterministic=deterministic)
         return action[0].float().cpu().numpy()
 
     # ---- learning -----------------------------------------------------------
@@ -254,6 +267,9 @@ class SACAgent:
         self.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_opt.step()
+        if self.eval_actor is not None:
+            soft_update(self.encoder, self.eval_encoder, self.cfg.eval_average_tau)
+            soft_update(self.actor, self.eval_actor, self.cfg.eval_average_tau)
         return {
             "actor_loss": actor_loss.item(),
             "alpha_loss": alpha_loss.item(),
@@ -279,6 +295,11 @@ class SACAgent:
             "encoder_target": (
                 None if self.encoder_target is None else self.encoder_target.state_dict()
             ),
+            **{
+                name: getattr(self, name).state_dict()
+                for name in ("eval_encoder", "eval_actor")
+                if getattr(self, name) is not None
+            },
             "log_alpha": self.log_alpha.detach().cpu(),
             "critic_opt": self.critic_opt.state_dict(),
             "actor_opt": self.actor_opt.state_dict(),
@@ -291,6 +312,9 @@ class SACAgent:
             getattr(self, name).load_state_dict(state[name])
         if self.encoder_target is not None:
             self.encoder_target.load_state_dict(state["encoder_target"])
+        if self.eval_actor is not None:
+            self.eval_encoder.load_state_dict(state["eval_encoder"])
+            self.eval_actor.load_state_dict(state["eval_actor"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         for name in ("critic_opt", "actor_opt", "alpha_opt"):
