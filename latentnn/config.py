@@ -192,13 +192,13 @@ class DreamerConfig:
     learned in imagination (``latentnn/agent/dreamer.py``). Defaults are DreamerV2's
     continuous-control (DMC) settings; ``cpu`` preset sizes are ours."""
 
-    deter_dim: int = 600
+    deter_dim: int = 200
     """GRU (deterministic) state size."""
     stoch_dim: int = 32
     """Categorical latent variables per state ..."""
     classes: int = 32
     """... each with this many classes."""
-    hidden_dim: int = 600
+    hidden_dim: int = 200
     """Width of the RSSM's MLPs."""
     mlp_dim: int = 400
     """Width of the reward, continue, actor and critic MLPs (4 hidden layers)."""

@@ -101,6 +101,7 @@ class ReplayBuffer:
         self._filled = 0  # ring slots ever written, capped at capacity
         self._open = False  # an online episode is in progress
         self._demo_slots = np.flatnonzero(self._write_demos(demos))
+        self._demo_starts: dict[int, np.ndarray] = {}  # sequence starts per horizon
 
     # ---- writing ----------------------------------------------------------
     def _write_demos(self, demos: list[Episode]) -> np.ndarray:
@@ -185,6 +186,49 @@ class ReplayBuffer:
         demo = self._demo_slots[rng.integers(0, len(self._demo_slots), n_demo)]
         rest = self._sample_uniform(batch_size - n_demo, rng)
         return np.concatenate([demo, rest])
+
+    def sample_sequence_slots(
+        self, batch_size: int, demo_fraction: float, rng: np.random.Generator, horizon: int
+    ) -> np.ndarray:
+        """Start slots of ``horizon``-step sequences, as DreamerV2's and TD-MPC's replays
+        draw them: uniform over the starts whose whole window lies inside one episode
+        (an episode shorter than the window offers its first slot only, the whole
+        episode). Uniform starts over all slots would spend most of a long window on
+        masked steps past an episode's end (Lift: ~60% of a 50-step window) and see an
+        episode's first steps rarely. Demo share as in ``sample_slots``."""
+        n_demo = math.ceil(demo_fraction * batch_size - 1e-9) if self.num_demo_transitions else 0
+        n_demo = min(n_demo, batch_size)
+        starts = self._demo_starts.get(horizon)
+        if starts is None:
+            starts = self._demo_starts[horizon] = self._demo_slots[
+                self.fits_window(self._demo_slots, horizon)
+            ]
+        demo = starts[rng.integers(0, len(starts), n_demo)] if n_demo else starts[:0]
+        rest, need = [], batch_size - n_demo
+        for _ in range(100):  # every episode offers a start: few rounds are needed
+            if need <= 0:
+                break
+            cand = self._sample_uniform(need * (horizon + 4), rng)
+            ok = cand[self.fits_window(cand, horizon)][:need]
+            rest.append(ok)
+            need -= len(ok)
+        if need > 0:  # not expected; never returns a short batch
+            rest.append(self._sample_uniform(need, rng))
+        return np.concatenate([demo, *rest])
+
+    def fits_window(self, slots: np.ndarray, horizon: int) -> np.ndarray:
+        """bool per slot: its next ``horizon`` steps all exist in its episode (none past a
+        goal or the episode's last stored frame), or it is its episode's first slot."""
+        cur, going = slots, self.valid[slots].copy()
+        for _ in range(horizon - 1):
+            going &= self.terminated[cur] == 0
+            cur = np.where(going, self._next_slot(cur), cur)
+            going &= self.valid[cur]
+        prev = slots - 1
+        ring = slots >= self.num_demo_slots
+        prev[ring] = self.num_demo_slots + (slots[ring] - self.num_demo_slots - 1) % self.capacity
+        first = (slots == 0) | ~self.valid[np.maximum(prev, 0)]
+        return going | (first & self.valid[slots])
 
     def _sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """Uniform over valid slots by rejection (invalid slots are ~1 per episode)."""

@@ -286,7 +286,10 @@ class Trainer:
         frac = r.demo_fraction_at(step)
         horizon = getattr(self.agent, "sequence_horizon", 0)
         if horizon:  # a world model learns from sequences
-            slots = self.buffer.sample_slots(r.batch_size, frac, self.rng)
+            if self.agent.whole_windows:
+                slots = self.buffer.sample_sequence_slots(r.batch_size, frac, self.rng, horizon)
+            else:
+                slots = self.buffer.sample_slots(r.batch_size, frac, self.rng)
             batch = self.buffer.gather_sequences(slots, horizon)
         else:
             batch = self.buffer.sample(r.batch_size, frac, self.rng, r.n_step, self.cfg.agent.gamma)

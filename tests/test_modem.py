@@ -69,6 +69,25 @@ def test_sequences_stop_at_a_goal_and_at_an_episodes_last_frame():
     assert b.is_demo.tolist() == [True, False, False]
 
 
+def test_sequence_starts_are_windows_inside_one_episode_or_an_episodes_first_slot():
+    buf = tiny_buffer()
+    n = buf.num_demo_slots
+    every = np.flatnonzero(buf.valid)
+    # horizon 3: demo 1 -> 2 -> 3 (goal) and online 10.. / 11.. fit; 12.. would run past
+    # the truncated end; the open episode (20 -> 21 -> 22) is too short: its first slot
+    assert every[buf.fits_window(every, 3)].tolist() == [0, n, n + 1, n + 5]
+    assert buf.fits_window(every, 1).all()  # one step: every transition
+    rng = np.random.default_rng(0)
+    drawn = buf.sample_sequence_slots(400, 0.25, rng, horizon=3)
+    assert len(drawn) == 400 and set(drawn.tolist()) == {0, n, n + 1, n + 5}
+    assert (drawn[:100] == 0).all()  # the demo share: the demo's one start
+    online = drawn[100:]
+    assert abs((online == n).mean() - 1 / 3) < 0.1  # uniform over the online starts
+    b = buf.gather_sequences(drawn, 3)
+    full = b.mask.sum(0) == 3
+    assert full[drawn != n + 5].all()  # every window that fits is real end to end
+
+
 def test_modem_settings_demo_schedule_and_update_burst():
     cfg = modem_config()
     m, r, t = cfg.modem, cfg.replay, cfg.train

@@ -1,8 +1,9 @@
 """``dreamerv2``: DreamerV2 (Hafner et al., 2021), the paper's second model-based baseline.
 
 Every ``dreamer.train_every`` env steps, one update on ``batch_size`` sequences of
-``seq_len`` steps drawn uniformly from the replay (the demos are only its initial
-content, as in the paper's comparison):
+``seq_len`` steps, each a window inside one episode as DreamerV2's replay draws them
+(``ReplayBuffer.sample_sequence_slots``; the demos are only the replay's initial content,
+as in the paper's comparison):
 
 1. World model (``rssm.WorldModel``): the RSSM filters the sequence (posterior), the
    decoder reconstructs each image, heads predict the reward and whether the episode
@@ -106,6 +107,10 @@ class DreamerAgent:
     def sequence_horizon(self) -> int:
         return self.cfg.seq_len
 
+    #: sequences are windows inside one episode (DreamerV2's replay): uniform starts
+    #: would spend ~40% of a 32-step window on Lift's 40-step episodes on masked steps
+    whole_windows = True
+
     def acting_modules(self) -> dict[str, nn.Module]:
         return {"model": self.model, "actor": self.actor}
 
@@ -160,7 +165,9 @@ class DreamerAgent:
         target = frames.float() / 255.0 - 0.5
         image = (0.5 * (recon - target).pow(2).sum((-1, -2, -3)) * seen).sum() / n_seen
         r_hat = m.reward(feat[1:]).squeeze(-1)
-        reward = ((r_hat - batch.reward * c.reward_scale).pow(2) * batch.mask).sum() / n_steps
+        # unit-variance Gaussian likelihood, as the image's: 0.5 (r_hat - r)^2
+        reward_err = (r_hat - batch.reward * c.reward_scale).pow(2)
+        reward = (0.5 * reward_err * batch.mask).sum() / n_steps
         cont_logit = m.cont(feat[1:]).squeeze(-1)
         cont = F.binary_cross_entropy_with_logits(
             cont_logit, 1.0 - batch.terminated, reduction="none"
@@ -174,7 +181,10 @@ class DreamerAgent:
         loss.backward()
         grad = nn.utils.clip_grad_norm_(m.parameters(), c.grad_clip)
         self.model_opt.step()
-        keep = seen.flatten().bool()  # imagination starts from every real posterior state
+        # imagination starts from every real posterior state but goal states (nothing
+        # follows a goal; with fixed-length episodes there are none)
+        goal = torch.cat([torch.zeros(1, b, device=frames.device), batch.terminated])
+        keep = (seen * (1 - goal)).flatten().bool()
         starts = (h_all.flatten(0, 1)[keep].detach(), z_all.flatten(0, 1)[keep].detach())
         metrics = {
             "dreamer/image_loss": float(image.detach()),

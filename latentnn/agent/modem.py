@@ -78,6 +78,12 @@ class ModemAgent:
     def sequence_horizon(self) -> int:
         return self.cfg.horizon
 
+    #: sequences may start anywhere, their steps past an episode's end masked. MoDem
+    #: never starts one in an episode's last H steps; its episodes are 100-500 steps,
+    #: ours 40 with the goal steps at the end, which would then be seen mostly deep in
+    #: the rollout (the reward head then fails to rank the fake task's goal steps).
+    whole_windows = False
+
     @property
     def pretrain_progress(self) -> tuple[int, int]:
         return self.bc_done, self.bc_total
@@ -169,12 +175,12 @@ class ModemAgent:
             q_next = torch.min(*self.target.q(z_next, a_next))
             td = reward + self.gamma * (1.0 - batch.terminated) * q_next
         z = self._encode(model, self._crop(batch.obs[0]))
-        zs = []  # the latents the prior learns from: z_0 .. z_{H-1}
+        zs = [z.detach()]  # the latents the prior learns from: z_0 .. z_H (TD-MPC's)
         consistency = rew_loss = value = 0.0
         for t in range(horizon):
-            zs.append(z.detach())
             q1, q2 = model.q(z, batch.action[t])
             z, r_hat = model.next(z, batch.action[t])
+            zs.append(z.detach())
             w = (c.rho**t) * batch.mask[t]
             consistency = consistency + w * ((z - z_goal[t]) ** 2).mean(-1).clamp(max=LOSS_CAP)
             rew_loss = rew_loss + w * ((r_hat - reward[t]) ** 2).clamp(max=LOSS_CAP)
@@ -188,7 +194,9 @@ class ModemAgent:
             self.optim.param_groups[0]["params"], c.grad_clip
         )
         self.optim.step()
-        pi_loss = self._update_policy(zs, batch.mask)
+        # z_t is a real, non-goal state when step t-1 exists and did not reach the goal
+        real = batch.mask * (1.0 - batch.terminated)
+        pi_loss = self._update_policy(zs, torch.cat([torch.ones_like(real[:1]), real]))
         self.num_updates += 1
         model.updates.fill_(self.num_updates)
         model.env_step.fill_(step)
@@ -205,8 +213,9 @@ class ModemAgent:
         }
 
     def _update_policy(self, zs: list[torch.Tensor], mask: torch.Tensor) -> float:
-        """The prior maximises the (min) Q of its own actions along the rolled-out latents;
-        only its own parameters get gradients."""
+        """The prior maximises the (min) Q of its own actions along the rolled-out latents
+        ``zs`` [H + 1] (``mask`` [H + 1, B]: which are real states); only its own
+        parameters get gradients."""
         loss = 0.0
         for t, z in enumerate(zs):
             q = torch.min(*self.model.q(z, self.model.policy(z, self.cfg.min_std)))

@@ -34,11 +34,14 @@ def q_head(d_in: int, hidden: int) -> nn.Sequential:
 
 
 def noisy(mu: torch.Tensor, std: float, clip: float = 0.3) -> torch.Tensor:
-    """``mu`` plus Gaussian noise of ``std`` clipped to +-``clip``, kept in [-1, 1]."""
+    """``mu`` plus Gaussian noise of ``std`` clipped to +-``clip``, kept in [-1, 1]. The
+    bound passes gradients straight through (as MoDem's truncated normal): a hard clamp
+    would stop the policy loss's gradient on every action component at a bound."""
     if std <= 0:
         return mu
     eps = (torch.randn_like(mu) * std).clamp(-clip, clip)
-    return (mu + eps).clamp(-1.0, 1.0)
+    x = mu + eps
+    return x + (x.clamp(-1.0, 1.0) - x).detach()
 
 
 class WorldModel(nn.Module):
