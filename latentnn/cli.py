@@ -192,13 +192,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 MAX_STEP_HELP = (
     "cut every run at this many env steps (compares runs made with different budgets at one budget)"
 )
+EVAL_HELP = (
+    "which evaluations: the runs' own (eval.csv) or the authors' release protocol "
+    "(eval_release.csv, written by runs with --train.release-eval-every)"
+)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from latentnn.experiments.plots import plot_runs
 
     out = Path(args.out) if args.out else Path(args.runs) / "plots"
-    written = plot_runs(Path(args.runs), out, args.max_step)
+    written = plot_runs(Path(args.runs), out, args.max_step, args.eval)
     for path in written:
         print(f"wrote {path}")
     return 0
@@ -215,6 +219,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         seed=args.seed,
         max_step=args.max_step,
         target=args.target,
+        evals=args.eval,
     )
     print(f"wrote {path} (and its CSVs in {out})")
     return 0
@@ -411,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
     p.add_argument("--out", help="default: <runs>/plots")
     p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)
+    p.add_argument("--eval", choices=("ours", "release"), default="ours", help=EVAL_HELP)
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("report", help="markdown report with IQM, CIs and efficiency table")
@@ -419,6 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)
+    p.add_argument("--eval", choices=("ours", "release"), default="ours", help=EVAL_HELP)
     p.add_argument(
         "--target",
         default="full",

@@ -441,6 +441,14 @@ class TrainConfig:
     """Evaluate every this many training episodes."""
     num_eval_episodes: int = 10
     """Episodes per evaluation (deterministic actions)."""
+    release_eval_every: int = 0
+    """Also evaluate as the authors' release does, for comparability with its curves:
+    ``release_eval_episodes`` deterministic episodes at the first episode end at or after
+    every multiple of this many env steps (the release: 20 every 2000), logged to
+    ``eval_release.csv`` (``latentnn report/plot --eval release``). 0 = off. The run's own
+    evaluation (``eval_every``) is unchanged and still drives ``stop_at_success``."""
+    release_eval_episodes: int = 20
+    """Episodes per release-protocol evaluation."""
     checkpoint_every: int = 2000
     """Write a checkpoint every this many env steps."""
     checkpoint_minutes: float = 10.0
@@ -752,6 +760,11 @@ def validate(cfg: Config) -> None:
         )
     if cfg.latent.cov_noise < 0 or cfg.latent.stop_mse < 0:
         raise LatentnnError("latent.cov_noise and latent.stop_mse must be >= 0")
+    if cfg.train.release_eval_every < 0 or cfg.train.release_eval_episodes < 1:
+        raise LatentnnError(
+            "train.release_eval_every must be >= 0 and train.release_eval_episodes >= 1, got "
+            f"{cfg.train.release_eval_every} and {cfg.train.release_eval_episodes}"
+        )
     if cfg.train.checkpoint_minutes < 0:
         raise LatentnnError(
             f"train.checkpoint_minutes must be >= 0, got {cfg.train.checkpoint_minutes}"

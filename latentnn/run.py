@@ -31,6 +31,8 @@ RESUMABLE_KEYS = {
     "train.log_every",
     "train.checkpoint_every",
     "train.checkpoint_minutes",
+    "train.release_eval_every",  # evaluations only: the state they save is the same
+    "train.release_eval_episodes",
     "train.video_every_evals",
     "train.video_size",
     "train.fast_cpu",

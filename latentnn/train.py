@@ -20,11 +20,12 @@ import numpy as np
 import torch
 
 from latentnn.checkpoint import save_checkpoint
-from latentnn.config import Config, to_dict
+from latentnn.config import Config, TrainConfig, to_dict
 from latentnn.logger import Logger
 from latentnn.replay import ReplayBuffer
 
 EVAL_SEED_BASE = 1_000_000
+RELEASE_EVAL_SEED_BASE = 5_000_000  # release-protocol evals: other start states
 
 
 class Agent(Protocol):
@@ -55,6 +56,7 @@ class Counters:
     step: int = 0
     episode: int = 0
     num_evals: int = 0
+    release_evals: int = 0  # multiples of train.release_eval_every evaluated (or passed)
     last_model_step: int = -1
     elapsed: float = 0.0  # wall seconds over all sessions of the run
     last_success_rate: float = float("nan")
@@ -126,6 +128,18 @@ def evaluate(
         "eval/return": float(np.mean(returns)),
         "eval/episode_length": float(np.mean(lengths)),
     }
+
+
+def release_eval_due(t_cfg: TrainConfig, step: int, release_evals: int) -> bool:
+    """A release-protocol evaluation is due at an episode end at ``step`` when a multiple of
+    ``release_eval_every`` has been reached since the last (``release_evals`` of them)."""
+    every = t_cfg.release_eval_every
+    return every > 0 and step // every > release_evals
+
+
+def as_release_eval(metrics: dict[str, float]) -> dict[str, float]:
+    """``eval/*`` keys renamed ``eval_release/*`` (logged to eval_release.csv)."""
+    return {k.replace("eval/", "eval_release/", 1): v for k, v in metrics.items()}
 
 
 def episode_success(info: dict) -> bool:
@@ -236,6 +250,8 @@ class Trainer:
                         self._evaluate()
                         if self.reached_target():
                             break
+                    if release_eval_due(t_cfg, c.step, c.release_evals):
+                        self._evaluate_release()
                     if self.checkpoint_due():
                         self.checkpoint()
                     obs, ep_return, ep_len = self._start_episode(), 0.0, 0
@@ -427,6 +443,33 @@ class Trainer:
             bar.close()
         if metrics is not None:  # None: abandoned on Ctrl-C / SIGTERM
             self._record_eval(metrics)
+
+    def _evaluate_release(self) -> None:
+        """``train.release_eval_every``: the authors' protocol, beside the run's own eval."""
+        c, t_cfg = self.counters, self.cfg.train
+        n = t_cfg.release_eval_episodes
+        bar = self.logger.sub_bar(n, "eval (release protocol)", "ep")
+        try:
+            seed = RELEASE_EVAL_SEED_BASE + 1000 * c.release_evals
+            metrics = evaluate(
+                self.env, self.agent, n, seed, None, bar.update, self._stop_requested
+            )
+        finally:
+            bar.close()
+        if metrics is not None:
+            self._record_release_eval(metrics, c.step // t_cfg.release_eval_every)
+
+    def _record_release_eval(self, metrics: dict[str, float], release_evals: int) -> None:
+        c = self.counters
+        c.release_evals = release_evals
+        metrics = {**as_release_eval(metrics), "eval_release/episode": c.episode}
+        metrics["eval_release/wall_clock_s"] = time.perf_counter() - self._started
+        self.logger.log(metrics, c.step)
+        self.logger.message(
+            f"step {c.step}: release-protocol eval success "
+            f"{metrics['eval_release/success_rate']:.2f} over "
+            f"{self.cfg.train.release_eval_episodes} episodes"
+        )
 
     def _record_eval(self, metrics: dict[str, float]) -> None:
         c = self.counters

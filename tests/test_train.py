@@ -293,3 +293,41 @@ def test_checkpoint_minutes_bounds_the_wall_clock_a_crash_can_lose(
     # writing checkpoints changes nothing in a sync run
     a, b = (trainers[m].agent.critic.parameters() for m in (1e-9, 0.0))
     assert all(np.array_equal(x.detach().numpy(), y.detach().numpy()) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_release_protocol_evals_beside_our_own_and_across_a_resume(tmp_path, fake_demos, mode):
+    """``train.release_eval_every``: n episodes at the first episode end at or after each
+    multiple of the interval, in eval_release.csv; the run's own evals are unchanged;
+    a resumed run goes on with the next multiple; ``report --eval release`` reads them."""
+    from latentnn.experiments.report import build_report
+
+    every, n = 40, 3
+    common = {"train.release_eval_every": every, "train.release_eval_episodes": n}
+    if mode == "async":
+        common.update({"train.mode": "async", "train.num_threads": 1})
+    run = tmp_path / "run"
+    build_trainer(
+        debug_config(**{"train.steps": 100, **common}), fake_demos, run, progress=False
+    ).run()
+    first = read_csv(run / "eval_release.csv")
+    cfg2 = debug_config(**{"train.steps": 200, **common})
+    second = build_trainer(cfg2, fake_demos, run, resume=True, progress=False)
+    second.run()
+    rows = read_csv(run / "eval_release.csv")
+    assert rows[: len(first)] == first and len(rows) > len(first) >= 2
+    steps = [int(r["step"]) for r in rows]
+    multiples = [s // every for s in steps]
+    assert multiples == sorted(set(multiples))  # one eval per multiple, none repeated
+    max_len = cfg2.env.max_steps
+    assert all(s % every < max_len for s in steps)  # at the first episode end after one
+    assert all(0.0 <= float(r["eval_release/success_rate"]) <= 1.0 for r in rows)
+    assert second.counters.release_evals == multiples[-1]
+    ours = read_csv(run / "eval.csv")  # our own schedule: every eval_every episodes
+    assert [int(float(r["eval/episode"])) for r in ours] == [
+        cfg2.train.eval_every * (i + 1) for i in range(len(ours))
+    ]
+    rep = build_report(run, num_bootstrap=50, evals="release")
+    last3 = np.mean([float(r["eval_release/success_rate"]) for r in rows[-3:]])
+    assert rep["runs"][0]["final_success"] == pytest.approx(last3)
+    assert "release protocol" in rep["markdown"]

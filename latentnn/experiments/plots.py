@@ -93,10 +93,12 @@ def plot_task(task: str, rows: list[dict[str, float]], path: Path) -> None:
     plt.close(fig)
 
 
-def plot_runs(runs_dir: Path, out: Path, max_step: int | None = None) -> list[Path]:
+def plot_runs(
+    runs_dir: Path, out: Path, max_step: int | None = None, evals: str = "ours"
+) -> list[Path]:
     """One PNG + CSV per task found under ``runs_dir`` (curves cut at ``max_step`` env
-    steps if given); returns the paths written."""
-    runs = load_runs(runs_dir, max_step)
+    steps if given, from ``evals``: ``results.load_run``); returns the paths written."""
+    runs = load_runs(runs_dir, max_step, evals)
     if not runs:
         raise LatentnnError(f"no run folders (with config.yaml) under {runs_dir}")
     out = Path(out)

@@ -106,10 +106,12 @@ def build_report(
     seed: int = 0,
     max_step: int | None = None,
     target: str = BASELINE_TARGET,
+    evals: str = "ours",
 ) -> dict[str, Any]:
     """All tables of the report as lists of dicts, plus the markdown text (``"markdown"``).
-    ``max_step``: compare every run as if its budget were at most that many env steps."""
-    runs = load_runs(runs_dir, max_step)
+    ``max_step``: compare every run as if its budget were at most that many env steps.
+    ``evals``: which evaluations (``results.load_run``)."""
+    runs = load_runs(runs_dir, max_step, evals)
     if not runs:
         raise LatentnnError(f"no run folders (with config.yaml) under {runs_dir}")
     per_run = run_rows(runs)
@@ -207,12 +209,12 @@ def build_report(
         "improvement": poi_rows,
         "efficiency": eff_rows,
     }
-    report["markdown"] = _markdown(Path(runs_dir), runs, report, num_bootstrap)
+    report["markdown"] = _markdown(Path(runs_dir), runs, report, num_bootstrap, evals)
     return report
 
 
 def _markdown(
-    runs_dir: Path, runs: list[RunResult], rep: dict[str, Any], num_bootstrap: int
+    runs_dir: Path, runs: list[RunResult], rep: dict[str, Any], num_bootstrap: int, evals: str
 ) -> str:
     n_done = sum(r.finished for r in runs)
     n_crash = sum(r.crashed for r in runs)
@@ -224,6 +226,15 @@ def _markdown(
         f"finished runs; a run's final success is the mean success rate of its last {FINAL_EVALS} "
         "evaluations.",
         "",
+        *(
+            [
+                "Evaluations: the authors' release protocol (`train.release_eval_every`, "
+                "eval_release.csv), not the runs' own.",
+                "",
+            ]
+            if evals == "release"
+            else []
+        ),
         "## Final success rate",
         "",
         "Mean ± std (population std) over finished seeds.",
@@ -354,9 +365,10 @@ def write_report(
     seed: int = 0,
     max_step: int | None = None,
     target: str = BASELINE_TARGET,
+    evals: str = "ours",
 ) -> Path:
     """Write report.md and its CSVs to ``out``; returns the report's path."""
-    rep = build_report(runs_dir, num_bootstrap, seed, max_step, target)
+    rep = build_report(runs_dir, num_bootstrap, seed, max_step, target, evals)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for name in ("runs", "final_success", "aggregate", "improvement", "efficiency"):

@@ -119,8 +119,13 @@ def _elapsed_from_train_csv(rows: list[dict[str, str]]) -> float | None:
     return total if prev else None
 
 
-def load_run(path: Path) -> RunResult | None:
-    """One run folder, or None if ``config.yaml`` is unreadable."""
+#: which evaluation a report reads: the run's own, or the authors' protocol (if logged)
+EVALS = {"ours": "eval", "release": "eval_release"}
+
+
+def load_run(path: Path, evals: str = "ours") -> RunResult | None:
+    """One run folder, or None if ``config.yaml`` is unreadable. ``evals``: ``ours``
+    (eval.csv) or ``release`` (eval_release.csv, ``train.release_eval_every``)."""
     path = Path(path)
     try:
         cfg = yaml.safe_load((path / "config.yaml").read_text())
@@ -129,12 +134,13 @@ def load_run(path: Path) -> RunResult | None:
     if not isinstance(cfg, dict) or "env" not in cfg or "train" not in cfg:
         return None
     budget = int(cfg["train"]["steps"])
-    evals = _rows(path / "eval.csv")
-    eval_steps = np.array([int(float(r["step"])) for r in evals], dtype=np.int64)
-    eval_success = np.array([float(r["eval/success_rate"]) for r in evals], dtype=np.float64)
+    ns = EVALS[evals]
+    rows = _rows(path / f"{ns}.csv")
+    eval_steps = np.array([int(float(r["step"])) for r in rows], dtype=np.int64)
+    eval_success = np.array([float(r[f"{ns}/success_rate"]) for r in rows], dtype=np.float64)
     eval_clock = None
-    if evals and all(r.get("eval/wall_clock_s") for r in evals):
-        eval_clock = np.array([float(r["eval/wall_clock_s"]) for r in evals], dtype=np.float64)
+    if rows and all(r.get(f"{ns}/wall_clock_s") for r in rows):
+        eval_clock = np.array([float(r[f"{ns}/wall_clock_s"]) for r in rows], dtype=np.float64)
     train = _rows(path / "train.csv")
     steps = max([int(float(train[-1]["step"])) if train else 0, *eval_steps.tolist(), 0])
     done = read_json(path / DONE_FILE)
@@ -200,15 +206,16 @@ def _int_or_none(x: Any) -> int | None:
     return None if x is None else int(x)
 
 
-def load_runs(root: Path, max_step: int | None = None) -> list[RunResult]:
+def load_runs(root: Path, max_step: int | None = None, evals: str = "ours") -> list[RunResult]:
     """Every run folder under ``root`` (``root`` itself included), sorted by task, method
-    (ablation-ladder order), seed; cut at ``max_step`` env steps if given (``truncate``)."""
+    (ablation-ladder order), seed; cut at ``max_step`` env steps if given (``truncate``);
+    their curves from ``evals`` (``load_run``)."""
     root = Path(root)
     runs = []
     for cfg_path in sorted(root.rglob("config.yaml")):
         if "checkpoint" in cfg_path.parts[len(root.parts) :]:
             continue
-        run = load_run(cfg_path.parent)
+        run = load_run(cfg_path.parent, evals)
         if run is None:
             continue
         parts = cfg_path.parent.relative_to(root).parts

@@ -12,9 +12,11 @@ Messages (tuples, first item the kind):
   ("reset", obs)                                    first frame of an episode
   ("step", action, reward, next_obs, terminated, truncated, success, version, env_ms,
    metrics)                                         metrics: the env's info["metrics"] or None
-  ("eval_start",)                                   an evaluation begins
+  ("eval_start", num_episodes)                      an evaluation begins
   ("eval_episode", episodes_done)                   during an evaluation (progress)
   ("eval", metrics)                                 after ``train.eval_every`` episodes
+  ("eval_release", metrics, release_evals)          a release-protocol evaluation
+                                                    (``train.release_eval_every``)
   ("done",)                                         the step budget is reached
   ("error", text)                                   the actor failed (traceback)
 """
@@ -50,6 +52,7 @@ class ActorSpec:
     start_episode: int
     start_num_evals: int
     parent_pid: int
+    start_release_evals: int = 0
 
 
 @dataclass
@@ -102,7 +105,13 @@ def actor_main(spec: ActorSpec, ch: Channels) -> None:
 def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     from latentnn.run import make_agent, make_task_env
     from latentnn.runtime import make_runtime
-    from latentnn.train import EVAL_SEED_BASE, episode_success, evaluate
+    from latentnn.train import (
+        EVAL_SEED_BASE,
+        RELEASE_EVAL_SEED_BASE,
+        episode_success,
+        evaluate,
+        release_eval_due,
+    )
 
     cfg, t_cfg = spec.cfg, spec.cfg.train
     runtime = make_runtime(replace(t_cfg, num_threads=1))
@@ -115,6 +124,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     rng = np.random.default_rng([t_cfg.seed, spec.start_step])
     version = ch.board.pull(nets, -1)
     step, episode, num_evals = spec.start_step, spec.start_episode, spec.start_num_evals
+    release_evals = spec.start_release_evals
 
     def reset() -> np.ndarray:
         obs, _ = env.reset(seed=t_cfg.seed * 100_003 + episode)
@@ -163,7 +173,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
                 if t_cfg.video_every_evals and num_evals % t_cfg.video_every_evals == 0:
                     video = Path(spec.run_dir) / "videos" / f"eval_{step:07d}.mp4"
                 seed = EVAL_SEED_BASE + 1000 * num_evals
-                send(("eval_start",))
+                send(("eval_start", t_cfg.num_eval_episodes))
                 metrics = evaluate(
                     env,
                     agent,
@@ -179,6 +189,23 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
                 metrics["eval/policy_version"] = float(version)
                 num_evals += 1
                 send(("eval", metrics))
+            if release_eval_due(t_cfg, step, release_evals):
+                version = ch.board.pull(nets, version)
+                n = t_cfg.release_eval_episodes
+                send(("eval_start", n))
+                metrics = evaluate(
+                    env,
+                    agent,
+                    n,
+                    RELEASE_EVAL_SEED_BASE + 1000 * release_evals,
+                    progress=lambda done: send(("eval_episode", done)),
+                    should_stop=ch.stop.is_set,
+                )
+                if metrics is None:
+                    break
+                metrics["eval/policy_version"] = float(version)
+                release_evals = step // t_cfg.release_eval_every
+                send(("eval_release", metrics, release_evals))
             obs = reset()
     send(("done",))
     while not ch.stop.wait(timeout=PUT_TIMEOUT_S):

@@ -99,11 +99,13 @@ class AsyncTrainer(Trainer):
         )
         self._in_model_phase, self._actor_done = False, False
         self._ep_return, self._ep_len, self._episode_ended = 0.0, 0, False
-        self._eval_bar = None
+        self._eval_bar, self._eval_total = None, cfg.train.num_eval_episodes
         self._target_hit = False
         self._actor_evaluating = False
         self._set_allowed()
-        spec = ActorSpec(cfg, str(self.run_dir), c.step, c.episode, c.num_evals, os.getpid())
+        spec = ActorSpec(
+            cfg, str(self.run_dir), c.step, c.episode, c.num_evals, os.getpid(), c.release_evals
+        )
         self._proc = ctx.Process(target=actor_main, args=(spec, self._ch), name="latentnn-actor")
         self._proc.start()
         # the learner never puts: closing its copy of the write end makes a read from an
@@ -187,18 +189,21 @@ class AsyncTrainer(Trainer):
             self.buffer.start_episode(msg[1])
             self._ep_return, self._ep_len = 0.0, 0
         elif kind == "eval_start":
-            self._actor_evaluating = True
+            self._actor_evaluating, self._eval_total = True, msg[1]
         elif kind == "eval_episode":
             if self._eval_bar is None:
-                self._eval_bar = self.logger.sub_bar(self.cfg.train.num_eval_episodes, "eval", "ep")
+                self._eval_bar = self.logger.sub_bar(self._eval_total, "eval", "ep")
             self._eval_bar.update(msg[1] - self._eval_bar.n)
-        elif kind == "eval":
+        elif kind in ("eval", "eval_release"):
             if self._eval_bar is not None:
                 self._eval_bar.close()
                 self._eval_bar = None
             self._actor_evaluating = False
-            self._record_eval(msg[1])
-            self._target_hit = self.reached_target()
+            if kind == "eval":
+                self._record_eval(msg[1])
+                self._target_hit = self.reached_target()
+            else:
+                self._record_release_eval(msg[1], msg[2])
         elif kind == "done":
             self._actor_done = True
         elif kind == "error":
