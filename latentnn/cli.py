@@ -201,7 +201,8 @@ EVAL_HELP = (
 def cmd_plot(args: argparse.Namespace) -> int:
     from latentnn.experiments.plots import plot_runs
 
-    out = Path(args.out) if args.out else Path(args.runs) / "plots"
+    default = "plots" if args.eval == "ours" else "plots_release"
+    out = Path(args.out) if args.out else Path(args.runs) / default
     written = plot_runs(Path(args.runs), out, args.max_step, args.eval)
     for path in written:
         print(f"wrote {path}")
@@ -211,7 +212,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from latentnn.experiments.report import write_report
 
-    out = Path(args.out) if args.out else Path(args.runs) / "report"
+    default = "report" if args.eval == "ours" else "report_release"
+    out = Path(args.out) if args.out else Path(args.runs) / default
     path = write_report(
         Path(args.runs),
         out,

@@ -291,9 +291,10 @@ class AgentConfig:
     value_clip: bool = False
     """Clip TD targets to [r_live / (1 - gamma), r_done]; set by --method (vc)."""
     eval_average_tau: float = 0.0
-    """> 0: evaluations act with Polyak averages of the encoder and the actor, moved at this
-    rate at every actor update (a policy smoothed over the last ~1 / tau actor updates);
-    training episodes keep the online networks. 0 = off (the paper)."""
+    """> 0: evaluations act with Polyak averages of the encoder and the actor, started from
+    the networks of the first actor update and moved at this rate at every later one (a
+    policy smoothed over the last ~1 / tau actor updates); training episodes keep the
+    online networks. 0 = off (the paper)."""
 
 
 @dataclass
@@ -452,8 +453,9 @@ class TrainConfig:
     checkpoint_every: int = 2000
     """Write a checkpoint every this many env steps."""
     checkpoint_minutes: float = 10.0
-    """Also write one when this much wall clock has passed since the last (0 = off), so a
-    slow run (a robot at ~0.5 s per step) loses at most this much to a crash."""
+    """Also write one (at the next episode end) when this much wall clock has passed since
+    the last (0 = off), so a slow run (a robot at ~0.5 s per step) loses about this much
+    to a crash, plus the episode, evaluation or model phase in progress."""
     log_every: int = 250
     """Write train/ metrics every this many env steps."""
     device: str = "auto"

@@ -190,10 +190,12 @@ class ReplayBuffer:
     def sample_sequence_slots(
         self, batch_size: int, demo_fraction: float, rng: np.random.Generator, horizon: int
     ) -> np.ndarray:
-        """Start slots of ``horizon``-step sequences, as DreamerV2's and TD-MPC's replays
-        draw them: uniform over the starts whose whole window lies inside one episode
-        (an episode shorter than the window offers its first slot only, the whole
-        episode). Uniform starts over all slots would spend most of a long window on
+        """Start slots of ``horizon``-step sequences: uniform over the starts whose whole
+        window lies inside one episode (an episode shorter than the window offers its
+        first slot only: the whole episode). DreamerV2's DMC replay draws an episode
+        uniformly, then a window in it: the same when episodes have one length, as with
+        fixed-length episodes (it drops episodes shorter than the window; these keep
+        one start). Uniform starts over all slots would spend most of a long window on
         masked steps past an episode's end (Lift: ~60% of a 50-step window) and see an
         episode's first steps rarely. Demo share as in ``sample_slots``."""
         n_demo = math.ceil(demo_fraction * batch_size - 1e-9) if self.num_demo_transitions else 0
@@ -227,7 +229,8 @@ class ReplayBuffer:
         prev = slots - 1
         ring = slots >= self.num_demo_slots
         prev[ring] = self.num_demo_slots + (slots[ring] - self.num_demo_slots - 1) % self.capacity
-        first = (slots == 0) | ~self.valid[np.maximum(prev, 0)]
+        # slot 0 opens the first demo (with no demos it is a ring slot like the others)
+        first = ((slots == 0) & (self.num_demo_slots > 0)) | ~self.valid[np.maximum(prev, 0)]
         return going | (first & self.valid[slots])
 
     def _sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:

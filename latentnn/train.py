@@ -101,7 +101,26 @@ def evaluate(
     ``progress(episodes_done)`` is called after each episode. ``should_stop()`` is asked
     before each episode: True abandons the evaluation (Ctrl-C must not wait for tens of
     episodes) and returns None, since a part of the episodes is not the eval.
-    ``video_size``: camera side of the video frames in pixels (0 = the observation's)."""
+    ``video_size``: camera side of the video frames in pixels (0 = the observation's).
+    Runs on a fork of torch's random state: a planner's or a recurrent model's sampling
+    during evaluation leaves training's random stream as it was."""
+    devices = list(range(torch.cuda.device_count()))
+    with torch.random.fork_rng(devices=devices):
+        return _evaluate_episodes(
+            env, agent, num_episodes, seed, video_path, progress, should_stop, video_size
+        )
+
+
+def _evaluate_episodes(
+    env,
+    agent: Agent,
+    num_episodes: int,
+    seed: int,
+    video_path: Path | None,
+    progress: Callable[[int], None] | None,
+    should_stop: Callable[[], bool] | None,
+    video_size: int,
+) -> dict[str, float] | None:
     returns, successes, lengths, frames = [], [], [], []
     for i in range(num_episodes):
         if should_stop is not None and should_stop():
@@ -302,7 +321,7 @@ class Trainer:
         frac = r.demo_fraction_at(step)
         horizon = getattr(self.agent, "sequence_horizon", 0)
         if horizon:  # a world model learns from sequences
-            if self.agent.whole_windows:
+            if getattr(self.agent, "whole_windows", False):
                 slots = self.buffer.sample_sequence_slots(r.batch_size, frac, self.rng, horizon)
             else:
                 slots = self.buffer.sample_slots(r.batch_size, frac, self.rng)
@@ -450,7 +469,7 @@ class Trainer:
         n = t_cfg.release_eval_episodes
         bar = self.logger.sub_bar(n, "eval (release protocol)", "ep")
         try:
-            seed = RELEASE_EVAL_SEED_BASE + 1000 * c.release_evals
+            seed = RELEASE_EVAL_SEED_BASE + 1000 * (c.step // t_cfg.release_eval_every)
             metrics = evaluate(
                 self.env, self.agent, n, seed, None, bar.update, self._stop_requested
             )

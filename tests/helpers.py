@@ -55,7 +55,7 @@ def fake_buffer(cfg, num_steps: int = 200, num_demos: int = 3, seed: int = 0) ->
 def fake_sequences(cfg, batch_size: int, horizon: int, seed: int = 0):
     """A SeqBatch of ``batch_size`` sequences of ``horizon`` steps from ``fake_buffer``."""
     buf = fake_buffer(cfg, num_steps=100)
-    slots = buf.sample_sequence_slots(batch_size, 0.5, np.random.default_rng(seed), horizon)
+    slots = buf.sample_slots(batch_size, 0.5, np.random.default_rng(seed))
     return buf.gather_sequences(slots, horizon)
 
 

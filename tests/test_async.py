@@ -234,3 +234,35 @@ def test_sigterm_to_the_process_group_stops_an_async_run_cleanly(tmp_path, fake_
     assert proc.returncode == 130, err
     assert "interrupted, checkpoint saved" in out and "actor" not in err
     assert load_state(find_checkpoint(run))["counters"]["step"] > 0
+
+
+def test_async_checkpoints_wait_for_the_evaluations_of_their_episode_end(
+    tmp_path, fake_demos, monkeypatch
+):
+    """A checkpoint taken before the actor's evaluation of an episode end came in would
+    have a resumed run evaluate that point again: every checkpoint comes after them."""
+    every, release = 2, 50
+    cfg = async_config(
+        **{
+            "train.steps": 240,
+            "train.eval_every": every,
+            "train.checkpoint_every": 10**6,
+            "train.checkpoint_minutes": 1e-9,  # one at every episode end it may
+            "train.release_eval_every": release,
+            "train.release_eval_episodes": 2,
+        }
+    )
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    seen, save = [], trainer.checkpoint
+
+    def recording_checkpoint():
+        c = trainer.counters
+        seen.append((c.episode, c.num_evals, trainer._evals_owed))
+        save()
+
+    monkeypatch.setattr(trainer, "checkpoint", recording_checkpoint)
+    trainer.run()
+    assert len(seen) > 5
+    for episode, num_evals, owed in seen:
+        assert owed == 0 and num_evals == episode // every
+    assert trainer.counters.release_evals == len(read_csv(tmp_path / "run" / "eval_release.csv"))

@@ -88,6 +88,24 @@ def test_sequence_starts_are_windows_inside_one_episode_or_an_episodes_first_slo
     assert full[drawn != n + 5].all()  # every window that fits is real end to end
 
 
+def test_sequence_windows_across_the_rings_wrap_without_demos():
+    frame = lambda v: np.full((6, 4, 4), v, dtype=np.uint8)  # noqa: E731
+    buf = ReplayBuffer((6, 4, 4), 7, 6)  # 9 frames into 6 slots: the ring wraps
+    for first, n in ((10, 4), (20, 3)):
+        buf.start_episode(frame(first))
+        for v in range(first + 1, first + n + 1):
+            buf.add(np.zeros(7, np.float32), -1.0, frame(v), False)
+    # slots now hold 21 22 23 | 13 14 20: episode 20..23 wraps from slot 5 to slot 2,
+    # 13 -> 14 is what is left of the first episode
+    assert buf.frames[:, 0, 0, 0].tolist() == [21, 22, 23, 13, 14, 20]
+    every = np.flatnonzero(buf.valid)
+    assert every.tolist() == [0, 1, 3, 5]
+    # horizon 3: 20 -> 21 -> 22 fits across the wrap; slot 0 (21 -> 22 -> 23, the open
+    # newest frame) does not and is mid-episode; 13 is its remnant's first slot
+    assert every[buf.fits_window(every, 3)].tolist() == [3, 5]
+    assert every[buf.fits_window(every, 2)].tolist() == [0, 3, 5]
+
+
 def test_modem_settings_demo_schedule_and_update_burst():
     cfg = modem_config()
     m, r, t = cfg.modem, cfg.replay, cfg.train

@@ -192,14 +192,22 @@ def test_eval_average_follows_the_actor_by_tau_and_evaluations_act_with_it(rng):
     agent = make_agent(cfg)
     buf = fake_buffer(cfg)
     assert set(agent.acting_modules()) == {"encoder", "actor", "eval_encoder", "eval_actor"}
+    obs = buf.frames[0]
+    before_any = agent.act(obs, deterministic=True)
+    with torch.no_grad():  # before any update: the online pair acts
+        next(agent.eval_actor.parameters()).add_(1.0)
+    assert np.array_equal(agent.act(obs, deterministic=True), before_any)
+    agent.update(buf.sample(16, 0.15, rng), step=1)  # the first actor update: a copy
+    for n in ("encoder", "actor"):
+        for a, p in zip(params(getattr(agent, f"eval_{n}")), params(getattr(agent, n))):
+            assert torch.equal(a, p)
     avg_before = {n: params(getattr(agent, f"eval_{n}")) for n in ("encoder", "actor")}
-    agent.update(buf.sample(16, 0.15, rng), step=1)
+    agent.update(buf.sample(16, 0.15, rng), step=2)
     for n, before in avg_before.items():  # avg <- avg + tau (online - avg), per actor update
         online, avg = params(getattr(agent, n)), params(getattr(agent, f"eval_{n}"))
         for b, a, p in zip(before, avg, online):
             assert torch.allclose(a, b + tau * (p - b), atol=1e-6)
         assert any(not torch.equal(a, p) for a, p in zip(avg, online))
-    obs = buf.frames[0]
     x = center_crop(torch.as_tensor(obs)[None], cfg.env.crop_size)
     with torch.no_grad():
         expect = agent.eval_actor(agent.eval_encoder(x), deterministic=True)[0][0].numpy()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from latentnn.checkpoint import find_checkpoint, load_state
 from latentnn.errors import LatentnnError
@@ -331,3 +332,28 @@ def test_release_protocol_evals_beside_our_own_and_across_a_resume(tmp_path, fak
     last3 = np.mean([float(r["eval_release/success_rate"]) for r in rows[-3:]])
     assert rep["runs"][0]["final_success"] == pytest.approx(last3)
     assert "release protocol" in rep["markdown"]
+
+
+def test_release_protocol_evals_leave_training_unchanged(tmp_path, fake_demos):
+    """Evaluations run on a fork of torch's random state: with a planner that samples
+    while it evaluates (modem's MPPI), a run with extra evaluations trains the same."""
+    from latentnn.config import make_config
+
+    params = []
+    for every in (0, 50):
+        cfg = make_config(
+            "debug",
+            {
+                "env.task": "fake",
+                "train.method": "modem",
+                "train.steps": 150,
+                "train.release_eval_every": every,
+                "train.release_eval_episodes": 2,
+            },
+        )
+        trainer = build_trainer(cfg, fake_demos, tmp_path / f"run{every}", progress=False)
+        trainer.run()
+        params.append([p.detach().clone() for p in trainer.agent.model.parameters()])
+    assert (tmp_path / "run50" / "eval_release.csv").exists()
+    assert not (tmp_path / "run0" / "eval_release.csv").exists()
+    assert all(torch.equal(a, b) for a, b in zip(*params))

@@ -1,9 +1,10 @@
 """``dreamerv2``: DreamerV2 (Hafner et al., 2021), the paper's second model-based baseline.
 
 Every ``dreamer.train_every`` env steps, one update on ``batch_size`` sequences of
-``seq_len`` steps, each a window inside one episode as DreamerV2's replay draws them
-(``ReplayBuffer.sample_sequence_slots``; the demos are only the replay's initial content,
-as in the paper's comparison):
+``seq_len`` steps, each a window inside one episode, uniform over such windows
+(``ReplayBuffer.sample_sequence_slots``; DreamerV2's DMC replay does the same for
+episodes of one length; the demos are only the replay's initial content, as in the
+paper's comparison):
 
 1. World model (``rssm.WorldModel``): the RSSM filters the sequence (posterior), the
    decoder reconstructs each image, heads predict the reward and whether the episode

@@ -105,7 +105,8 @@ class SACAgent:
             device
         )
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        # agent.eval_average_tau: the averaged pair that evaluations act with
+        # agent.eval_average_tau: the averaged pair that evaluations act with (once
+        # there has been an update)
         self.eval_encoder = self.eval_actor = None
         if cfg.eval_average_tau > 0:
             self.eval_encoder = copy.deepcopy(self.encoder).requires_grad_(False)
@@ -161,7 +162,7 @@ class SACAgent:
         ``deterministic`` (evaluation): the mean action, of the averaged networks when
         ``eval_average_tau`` > 0."""
         encoder, actor = self.encoder, self.actor
-        if deterministic and self.eval_actor is not None:
+        if deterministic and self.eval_actor is not None and self.num_updates > 0:
             encoder, actor = self.eval_encoder, self.eval_actor
         x = torch.as_tensor(obs, device=self.device)[None]
         x = self._prep(center_crop(x, self.crop_size))
@@ -268,8 +269,11 @@ class SACAgent:
         alpha_loss.backward()
         self.alpha_opt.step()
         if self.eval_actor is not None:
-            soft_update(self.encoder, self.eval_encoder, self.cfg.eval_average_tau)
-            soft_update(self.actor, self.eval_actor, self.cfg.eval_average_tau)
+            # the average starts from the first actor update's networks (after any
+            # pre-training of the encoder, e.g. coder's), not from the random init
+            tau = 1.0 if self.num_updates == 0 else self.cfg.eval_average_tau
+            soft_update(self.encoder, self.eval_encoder, tau)
+            soft_update(self.actor, self.eval_actor, tau)
         return {
             "actor_loss": actor_loss.item(),
             "alpha_loss": alpha_loss.item(),

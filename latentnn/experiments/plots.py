@@ -63,7 +63,9 @@ def task_curves(by_method: dict[str, list[RunResult]]) -> list[dict[str, float]]
     return rows
 
 
-def plot_task(task: str, rows: list[dict[str, float]], path: Path) -> None:
+def plot_task(
+    task: str, rows: list[dict[str, float]], path: Path, ylabel: str = "eval success rate"
+) -> None:
     fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
     for method in dict.fromkeys(r["method"] for r in rows):
         pts = [r for r in rows if r["method"] == method]
@@ -83,7 +85,7 @@ def plot_task(task: str, rows: list[dict[str, float]], path: Path) -> None:
         ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
     ax.set_title(task)
     ax.set_xlabel("env steps")
-    ax.set_ylabel("eval success rate")
+    ax.set_ylabel(ylabel)
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
@@ -113,6 +115,7 @@ def plot_runs(
             w.writerows(rows)
         written.append(csv_path)
         if rows:
-            plot_task(task, rows, out / f"{task}.png")
+            label = "eval success rate" + (" (release protocol)" if evals == "release" else "")
+            plot_task(task, rows, out / f"{task}.png", label)
             written.append(out / f"{task}.png")
     return written

@@ -229,7 +229,9 @@ def _markdown(
         *(
             [
                 "Evaluations: the authors' release protocol (`train.release_eval_every`, "
-                "eval_release.csv), not the runs' own.",
+                "eval_release.csv), not the runs' own. Runs without such evaluations: "
+                f"{sum(len(r.eval_success) == 0 for r in runs)} (their final success is "
+                "unknown and left out).",
                 "",
             ]
             if evals == "release"

@@ -1,9 +1,10 @@
 """Read run folders (a sweep's, or any folder of ``latentnn train`` runs) for plots and reports.
 
 A run is any folder under the root that holds ``config.yaml``. Its eval curve
-comes from ``eval.csv``; it counts as finished when ``done.json`` (written by
-``latentnn sweep``) covers the config's budget, or, for runs without one, when
-``train.csv`` reached the budget.
+comes from ``eval.csv`` (or, with ``evals="release"``, from ``eval_release.csv``: the
+authors' protocol, ``train.release_eval_every``); it counts as finished when
+``done.json`` (written by ``latentnn sweep``) covers the config's budget, or, for runs
+without one, when ``train.csv`` reached the budget.
 """
 
 from __future__ import annotations

@@ -197,7 +197,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
                     env,
                     agent,
                     n,
-                    RELEASE_EVAL_SEED_BASE + 1000 * release_evals,
+                    RELEASE_EVAL_SEED_BASE + 1000 * (step // t_cfg.release_eval_every),
                     progress=lambda done: send(("eval_episode", done)),
                     should_stop=ch.stop.is_set,
                 )

@@ -35,7 +35,7 @@ import torch
 from latentnn.errors import LatentnnError
 from latentnn.parallel.actor import NO_LIMIT, ActorSpec, Channels, actor_main
 from latentnn.parallel.weights import WeightBoard
-from latentnn.train import Trainer, _StopFlag
+from latentnn.train import Trainer, _StopFlag, release_eval_due
 
 QUEUE_SIZE = 256  # messages (one per env step): a bounded queue, ~6 MiB at 64 px
 DRAIN_MAX = 64  # messages taken in per learner turn, so updates are never starved
@@ -100,6 +100,7 @@ class AsyncTrainer(Trainer):
         self._in_model_phase, self._actor_done = False, False
         self._ep_return, self._ep_len, self._episode_ended = 0.0, 0, False
         self._eval_bar, self._eval_total = None, cfg.train.num_eval_episodes
+        self._evals_owed, self._checkpoint_wanted = 0, False  # see _loop
         self._target_hit = False
         self._actor_evaluating = False
         self._set_allowed()
@@ -131,9 +132,14 @@ class AsyncTrainer(Trainer):
                 self._acc["time/update_ms"].append(1000 * (time.perf_counter() - t0))
             self._set_allowed()
             self._maybe_fit_model()
+            # at an episode end, once the evaluations the actor runs there are in: a
+            # checkpoint before them would have a resumed run evaluate that point again
             if self._episode_ended and self.checkpoint_due():
-                self.checkpoint()
+                self._checkpoint_wanted = True
             self._episode_ended = False
+            if self._checkpoint_wanted and self._evals_owed == 0:
+                self.checkpoint()
+                self._checkpoint_wanted = False
             if c.step // t_cfg.log_every > last_log:  # crossed a multiple of log_every
                 self._flush()
                 last_log = c.step // t_cfg.log_every
@@ -185,6 +191,10 @@ class AsyncTrainer(Trainer):
             if term or trunc:
                 self._end_episode(self._ep_return, self._ep_len, bool(success))
                 self._episode_ended = True
+                t_cfg = self.cfg.train
+                self._evals_owed = int(c.episode % t_cfg.eval_every == 0) + int(
+                    release_eval_due(t_cfg, c.step, c.release_evals)
+                )
         elif kind == "reset":
             self.buffer.start_episode(msg[1])
             self._ep_return, self._ep_len = 0.0, 0
@@ -199,6 +209,7 @@ class AsyncTrainer(Trainer):
                 self._eval_bar.close()
                 self._eval_bar = None
             self._actor_evaluating = False
+            self._evals_owed = max(0, self._evals_owed - 1)
             if kind == "eval":
                 self._record_eval(msg[1])
                 self._target_hit = self.reached_target()

@@ -7,9 +7,10 @@ whatever the actor reads is the newest the learner has published. A lock keeps a
 copy from interleaving with a write (a torn mix of two versions); both sides take it
 with a timeout and skip a turn rather than wait.
 
-The slot holds the state of the networks that act (encoder + actor, parameters and
-buffers): a few hundred thousand floats at the cpu preset, copied in well under a
-millisecond, against tens of milliseconds per SAC update.
+The slot holds the state of the networks that act (the agent's ``acting_modules``: for
+SAC encoder + actor, and their averaged copies with ``agent.eval_average_tau``;
+parameters and buffers): a few hundred thousand floats at the cpu preset, copied in well
+under a millisecond, against tens of milliseconds per SAC update.
 """
 
 from __future__ import annotations
