@@ -17,11 +17,13 @@ UPS=${UPS:-10}
 METHOD=${METHOD:-full}
 OUT=${OUT:-runs/robot_sim}
 PORT=${PORT:-5599}
-ENVS=${ENVS:-server inprocess}  # which of the two to run (both by default)
+# which to run: server, inprocess, inprocess_paced (in-process with the server's step time:
+# --env.min-step-s LATENCY, so the policy lag is the server run's); server + inprocess default
+ENVS=${ENVS:-server inprocess}
 PY=${PY:-.venv/bin/python}
 LN=${LN:-.venv/bin/latentnn}
 [ -f demos/lift.hdf5 ] || $LN collect --task lift --num-demos 5 --out demos/lift.hdf5
-mkdir -p "$OUT/server" "$OUT/inprocess"
+mkdir -p "$OUT/server" "$OUT/inprocess" "$OUT/inprocess_paced"
 pids=()
 servers=()
 trap 'kill "${servers[@]}" "${pids[@]}" 2>/dev/null || true' EXIT
@@ -33,6 +35,7 @@ for seed in $SEEDS; do
   port=$((PORT + seed))
   srv="$OUT/server/seed$seed"
   inp="$OUT/inprocess/seed$seed"
+  paced="$OUT/inprocess_paced/seed$seed"
   if [[ " $ENVS " == *" server "* ]]; then
     $LN robot-server --sim lift --port "$port" --fault-latency-s "$LATENCY" \
       --session-timeout-s 60 > "/tmp/robot_sim_server$port.log" 2>&1 &
@@ -45,6 +48,11 @@ for seed in $SEEDS; do
   if [[ " $ENVS " == *" inprocess "* ]]; then
     $LN train --task lift --run-dir "$inp" $(resume "$inp") "${common[@]}" \
       >> "$inp.log" 2>&1 &
+    pids+=($!)
+  fi
+  if [[ " $ENVS " == *" inprocess_paced "* ]]; then
+    $LN train --task lift --run-dir "$paced" $(resume "$paced") "${common[@]}" \
+      --env.min-step-s "$LATENCY" >> "$paced.log" 2>&1 &
     pids+=($!)
   fi
 done

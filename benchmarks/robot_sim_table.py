@@ -65,6 +65,7 @@ def main() -> None:
         lat = column(run / "robot.csv", "robot/latency_ms")
         ups = column(run / "train.csv", "time/updates_per_step")
         sps = column(run / "train.csv", "time/steps_per_sec")
+        lag = column(run / "train.csv", "time/policy_lag")
         steps = column(run / "eval.csv", "step")
         succ = column(run / "eval.csv", "eval/success_rate")
         clock = column(run / "eval.csv", "eval/wall_clock_s")
@@ -78,6 +79,7 @@ def main() -> None:
         minutes = f"{clock[-1] / 60:.0f}" if clock else "-"
         rows.append(
             f"| {run.parent.name} | {run.name} | {lat_ms} | {np.mean(ups):.2f} | "
+            f"{np.mean(lag):.1f} | "
             f"{np.median(sps):.2f} | {fault_rate} | "
             f"{'-' if np.isnan(first80) else int(first80)} | {final} | "
             f"{int(steps[-1]) if steps else '-'} | {minutes} | {evals} |"
@@ -90,15 +92,19 @@ def main() -> None:
         f"Command: `{command}`. Async mode, cpu preset, {method}, 5 scripted demos.",
         "Latency: median over logging windows of the mean step time of `RobotEnv` (request",
         "+ reply, recoveries included). Updates per step and env steps/s: means / medians of",
-        "the logging windows (`time/updates_per_step`, `time/steps_per_sec`).",
+        "the logging windows (`time/updates_per_step`, `time/steps_per_sec`). Policy lag:",
+        "mean of `time/policy_lag`, the updates between the weights that chose an action and",
+        "the learner's when the step came in. `inprocess_paced`: in-process with",
+        "`--env.min-step-s` equal to the server's injected latency (the same step time).",
         "",
         "First >= 0.8: env steps at the first evaluation with success >= 0.8. Final: mean of",
         f"the last {FINAL_EVALS} evaluations. Minutes: wall clock at the last evaluation (the",
         "run's own clock, over all its sessions).",
         "",
-        "| env | seed | step latency ms | updates / env step | env steps/s | fault rate | "
-        "first >= 0.8 | final | last eval step | minutes | eval success (step:rate) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| env | seed | step latency ms | updates / env step | policy lag | env steps/s | "
+        "fault rate | first >= 0.8 | final | last eval step | minutes | "
+        "eval success (step:rate) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         *rows,
         "",
     ]

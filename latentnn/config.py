@@ -55,6 +55,10 @@ class EnvConfig:
     """Reward on every other step."""
     fast_render: bool = True
     """Turn shadows and reflections off (robosuite); ~40% faster rendering on CPU."""
+    min_step_s: float = 0.0
+    """Every step of a simulated task lasts at least this long (the rest is slept): a real
+    robot's step time (the paper's ~0.5 s) rehearsed in simulation, e.g. to compare with
+    a run through ``latentnn robot-server --fault-latency-s``. 0 = as fast as it runs."""
     fixed_length: bool = False
     """Fixed-length episodes: success does not end an episode (it runs max_steps steps,
     r_done on each step in the goal) and the episode counts as a success if any step
@@ -766,6 +770,13 @@ def validate(cfg: Config) -> None:
         raise LatentnnError(
             "train.release_eval_every must be >= 0 and train.release_eval_episodes >= 1, got "
             f"{cfg.train.release_eval_every} and {cfg.train.release_eval_episodes}"
+        )
+    if cfg.env.min_step_s < 0:
+        raise LatentnnError(f"env.min_step_s must be >= 0, got {cfg.env.min_step_s}")
+    if cfg.env.min_step_s > 0 and cfg.env.task == "robot":
+        raise LatentnnError(
+            "env.min_step_s is for simulated tasks: a robot server sets its own pace "
+            "(latentnn robot-server --fault-latency-s)"
         )
     if cfg.train.checkpoint_minutes < 0:
         raise LatentnnError(

@@ -31,6 +31,7 @@ RESUMABLE_KEYS = {
     "train.log_every",
     "train.checkpoint_every",
     "train.checkpoint_minutes",
+    "env.min_step_s",  # how long a step takes, not what it does
     "train.release_eval_every",  # evaluations only: the state they save is the same
     "train.release_eval_episodes",
     "train.video_every_evals",
@@ -71,6 +72,7 @@ def make_task_env(cfg: Config, seed: int):
         r_done=e.r_done,
         r_live=e.r_live,
         fixed_length=e.fixed_length,
+        min_step_s=e.min_step_s,
         **kwargs,
     )
 

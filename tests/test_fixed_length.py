@@ -87,3 +87,27 @@ def test_fixed_length_demos_bootstrap_and_goal_steps_get_no_bonus(fake_demos):
         torch.tensor([100.0, -1.0]), zeros, zeros, 1.0, zeros, torch.full((2,), 3.0), 0.98, 0.5
     )
     assert bonus[0] == 0 and bonus[1] > 0
+
+
+def test_min_step_s_paces_a_simulated_task_and_changes_nothing_else():
+    """``env.min_step_s``: a robot's step time rehearsed in simulation."""
+    import time
+
+    import pytest
+
+    from latentnn.errors import LatentnnError
+
+    fast = make_env("fake", image_size=32, seed=0)
+    slow = make_env("fake", image_size=32, seed=0, min_step_s=0.05)
+    fast.reset(seed=3)
+    slow.reset(seed=3)
+    t0 = time.perf_counter()
+    for _ in range(4):
+        a = np.array([0.5, -0.2, 0, 0, 0, 0, 0], np.float32)
+        o_slow, r_slow, *_ = slow.step(a)
+    assert time.perf_counter() - t0 >= 4 * 0.05
+    for _ in range(4):
+        o_fast, r_fast, *_ = fast.step(a)
+    assert np.array_equal(o_fast, o_slow) and r_fast == r_slow
+    with pytest.raises(LatentnnError, match="robot-server"):
+        make_config("debug", {"env.task": "robot", "env.min_step_s": 0.5})

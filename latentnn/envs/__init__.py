@@ -49,12 +49,14 @@ def make_env(
     r_done: float = 100.0,
     r_live: float = -1.0,
     fixed_length: bool = False,
+    min_step_s: float = 0.0,
     **kwargs: Any,
 ) -> PixelTaskEnv:
     """Build task ``task`` with uint8 ``[6, image_size, image_size]`` observations.
 
     ``max_steps`` defaults to the paper's episode length for the task;
     ``fixed_length``: success does not end an episode (``PixelTaskEnv.fixed_length``);
+    ``min_step_s``: each step lasts at least this long (``PixelTaskEnv.min_step_s``);
     extra ``kwargs`` go to the task class (e.g. rendering options).
     """
     module_name, cls_name, default_len = _lookup(task)
@@ -70,6 +72,7 @@ def make_env(
         **kwargs,
     )
     env.fixed_length = bool(fixed_length)
+    env.min_step_s = float(min_step_s)
     return env
 
 

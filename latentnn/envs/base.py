@@ -6,6 +6,7 @@ termination/truncation semantics and the uint8 ``[6, H, W]`` observation.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -63,6 +64,9 @@ class PixelTaskEnv(gym.Env):
     #: episode runs ``max_steps`` steps, gets ``r_done`` on every step in the goal, and
     #: ``info["episode_success"]`` says whether any step was
     fixed_length: bool = False
+    #: every step takes at least this long, the rest slept (``env.min_step_s``): a real
+    #: robot's step time (the paper's ~0.5 s) rehearsed in simulation
+    min_step_s: float = 0.0
 
     def __init__(
         self,
@@ -125,12 +129,16 @@ class PixelTaskEnv(gym.Env):
         return self._observe(), self._info(success)
 
     def step(self, action):
+        t0 = time.perf_counter()
         action = np.clip(np.asarray(action, dtype=np.float32).reshape(ACTION_DIM), -1.0, 1.0)
         self._apply_action(action)
         self._t += 1
         success = bool(self._is_success())
         reward, terminated, truncated = self._outcome(success)
-        return self._observe(), reward, terminated, truncated, self._info(success)
+        obs = self._observe()
+        if self.min_step_s > 0:  # the arm "moves" for the rest of the step
+            time.sleep(max(0.0, self.min_step_s - (time.perf_counter() - t0)))
+        return obs, reward, terminated, truncated, self._info(success)
 
     # ---- the episode contract, shared with envs that override reset/step ------------------
     def _begin_episode(self, seed: int | None) -> None:
