@@ -8,7 +8,10 @@ its units (0.05 m, 0.5 rad). The arm ``tracks_measured``: the server reports the
 measured pose as the commanded one after each move, so ``RobotEnv`` applies the next
 delta to it and an action moves the arm as the same action does in-process (scripted
 demos recorded in-process replay through the server). Frames are rendered here,
-server-side.
+server-side, in the thread that built the arm: MuJoCo's EGL context is current in that
+thread only, and a ``move`` stepped from another thread renders black frames (measured:
+mean pixel ~1 of 255), though poses and success are right. ``latentnn robot-server``
+builds and steps it in its main thread.
 """
 
 from __future__ import annotations
