@@ -155,10 +155,11 @@ class ReplayBuffer:
         self._ptr = (self._ptr + 1) % self.capacity
         self._filled = min(self._filled + 1, self.capacity)
 
-    def _next_slot(self, slots: np.ndarray) -> np.ndarray:
+    def _next_slot(self, slots: np.ndarray, step: int = 1) -> np.ndarray:
+        """The slots ``step`` (+1 or -1) on: demo slots in a line, ring slots around."""
         ring = slots >= self.num_demo_slots
-        nxt = slots + 1
-        nxt[ring] = self.num_demo_slots + (slots[ring] - self.num_demo_slots + 1) % self.capacity
+        nxt = slots + step
+        nxt[ring] = self.num_demo_slots + (slots[ring] - self.num_demo_slots + step) % self.capacity
         return nxt
 
     # ---- reading ----------------------------------------------------------
@@ -177,12 +178,17 @@ class ReplayBuffer:
         )
         return per_slot
 
+    def _num_demo(self, batch_size: int, demo_fraction: float) -> int:
+        """Demo rows of a batch: ceil(p_d * b), none without demos."""
+        if not self.num_demo_transitions:
+            return 0
+        return min(math.ceil(demo_fraction * batch_size - 1e-9), batch_size)
+
     def sample_slots(
         self, batch_size: int, demo_fraction: float, rng: np.random.Generator
     ) -> np.ndarray:
         """Slots of a batch: ceil(p_d * b) demo transitions, the rest uniform over all."""
-        n_demo = math.ceil(demo_fraction * batch_size - 1e-9) if self.num_demo_transitions else 0
-        n_demo = min(n_demo, batch_size)
+        n_demo = self._num_demo(batch_size, demo_fraction)
         demo = self._demo_slots[rng.integers(0, len(self._demo_slots), n_demo)]
         rest = self._sample_uniform(batch_size - n_demo, rng)
         return np.concatenate([demo, rest])
@@ -198,8 +204,7 @@ class ReplayBuffer:
         one start). Uniform starts over all slots would spend most of a long window on
         masked steps past an episode's end (Lift: ~60% of a 50-step window) and see an
         episode's first steps rarely. Demo share as in ``sample_slots``."""
-        n_demo = math.ceil(demo_fraction * batch_size - 1e-9) if self.num_demo_transitions else 0
-        n_demo = min(n_demo, batch_size)
+        n_demo = self._num_demo(batch_size, demo_fraction)
         starts = self._demo_starts.get(horizon)
         if starts is None:
             starts = self._demo_starts[horizon] = self._demo_slots[
@@ -226,9 +231,7 @@ class ReplayBuffer:
             going &= self.terminated[cur] == 0
             cur = np.where(going, self._next_slot(cur), cur)
             going &= self.valid[cur]
-        prev = slots - 1
-        ring = slots >= self.num_demo_slots
-        prev[ring] = self.num_demo_slots + (slots[ring] - self.num_demo_slots - 1) % self.capacity
+        prev = self._next_slot(slots, -1)
         # slot 0 opens the first demo (with no demos it is a ring slot like the others)
         first = ((slots == 0) & (self.num_demo_slots > 0)) | ~self.valid[np.maximum(prev, 0)]
         return going | (first & self.valid[slots])

@@ -104,23 +104,14 @@ def evaluate(
     ``video_size``: camera side of the video frames in pixels (0 = the observation's).
     Runs on a fork of torch's random state: a planner's or a recurrent model's sampling
     during evaluation leaves training's random stream as it was."""
-    devices = list(range(torch.cuda.device_count()))
-    with torch.random.fork_rng(devices=devices):
-        return _evaluate_episodes(
+    with torch.random.fork_rng(devices=list(range(torch.cuda.device_count()))):
+        return _episodes(
             env, agent, num_episodes, seed, video_path, progress, should_stop, video_size
         )
 
 
-def _evaluate_episodes(
-    env,
-    agent: Agent,
-    num_episodes: int,
-    seed: int,
-    video_path: Path | None,
-    progress: Callable[[int], None] | None,
-    should_stop: Callable[[], bool] | None,
-    video_size: int,
-) -> dict[str, float] | None:
+def _episodes(env, agent, num_episodes, seed, video_path, progress, should_stop, video_size):
+    """``evaluate``'s episodes (its arguments)."""
     returns, successes, lengths, frames = [], [], [], []
     for i in range(num_episodes):
         if should_stop is not None and should_stop():

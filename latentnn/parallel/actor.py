@@ -132,6 +132,17 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
         send(("reset", obs))
         return obs
 
+    def run_eval(n: int, seed: int, video: Path | None = None) -> dict[str, float] | None:
+        """n deterministic episodes with the newest weights (None: stopped meanwhile)."""
+        nonlocal version
+        version = ch.board.pull(nets, version)
+        send(("eval_start", n))
+        progress = lambda done: send(("eval_episode", done))  # noqa: E731
+        metrics = evaluate(env, agent, n, seed, video, progress, ch.stop.is_set, t_cfg.video_size)
+        if metrics is not None:
+            metrics["eval/policy_version"] = float(version)
+        return metrics
+
     obs = reset()
     while step < t_cfg.steps and not ch.stop.is_set():
         while step >= ch.allowed_step.value and not ch.stop.is_set():
@@ -168,43 +179,22 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
         if done:
             episode += 1
             if episode % t_cfg.eval_every == 0:
-                version = ch.board.pull(nets, version)
                 video = None
                 if t_cfg.video_every_evals and num_evals % t_cfg.video_every_evals == 0:
                     video = Path(spec.run_dir) / "videos" / f"eval_{step:07d}.mp4"
-                seed = EVAL_SEED_BASE + 1000 * num_evals
-                send(("eval_start", t_cfg.num_eval_episodes))
-                metrics = evaluate(
-                    env,
-                    agent,
-                    t_cfg.num_eval_episodes,
-                    seed,
-                    video,
-                    lambda done: send(("eval_episode", done)),
-                    ch.stop.is_set,
-                    t_cfg.video_size,
+                metrics = run_eval(
+                    t_cfg.num_eval_episodes, EVAL_SEED_BASE + 1000 * num_evals, video
                 )
                 if metrics is None:  # stopped during the evaluation
                     break
-                metrics["eval/policy_version"] = float(version)
                 num_evals += 1
                 send(("eval", metrics))
             if release_eval_due(t_cfg, step, release_evals):
-                version = ch.board.pull(nets, version)
-                n = t_cfg.release_eval_episodes
-                send(("eval_start", n))
-                metrics = evaluate(
-                    env,
-                    agent,
-                    n,
-                    RELEASE_EVAL_SEED_BASE + 1000 * (step // t_cfg.release_eval_every),
-                    progress=lambda done: send(("eval_episode", done)),
-                    should_stop=ch.stop.is_set,
-                )
+                release_evals = step // t_cfg.release_eval_every
+                seed = RELEASE_EVAL_SEED_BASE + 1000 * release_evals
+                metrics = run_eval(t_cfg.release_eval_episodes, seed)
                 if metrics is None:
                     break
-                metrics["eval/policy_version"] = float(version)
-                release_evals = step // t_cfg.release_eval_every
                 send(("eval_release", metrics, release_evals))
             obs = reset()
     send(("done",))
