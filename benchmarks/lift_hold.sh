@@ -1,16 +1,20 @@
 #!/usr/bin/env bash
 # Issue 12's "success that holds" on Lift: rad+is+vc (cpu preset, critic LayerNorm, async
 # loop), 5 seeds, 20k env steps, the current default against each lever on the same seeds:
-#   base    the default (1-step TD targets, a' from the target encoder, tanh features)
+#   base    the default (1-step TD targets, a' from the target encoder, tanh features);
+#           its evaluations act online (eval.csv, as the default does) and an averaged
+#           (Polyak) actor and encoder play the same episodes after each
+#           (--agent.eval-average-tau 0.01 --train.eval-average-beside true:
+#           eval_average.csv), the fourth lever, paired with base by trajectory
 #   n3      3-step TD targets (replay.n_step 3)
 #   online  a' from the online encoder's features (agent.target_encoder false)
 #   notanh  no tanh on the RL features (agent.feature_tanh false; the authors' encoder)
-#   avg     evaluations act with Polyak averages of encoder and actor (eval_average_tau 0.01)
 # Each variant is its own resumable sweep under $OUT/<variant>/ (run it again to continue);
 # two sweeps at a time share the cores (one torch thread each), variants in the order of
 # VARIANTS. Then:
 #   latentnn report --runs $OUT --target 'rad+is+vc [base]' --out benchmarks/results/lift_hold
 #   latentnn plot --runs $OUT --out benchmarks/results/lift_hold
+#   latentnn report --runs $OUT/base --eval average --out benchmarks/results/lift_hold/averaged
 # The target: every seed that reaches 0.8 stays >= 0.6 on every later eval, and the
 # median steps to 0.8 is no worse than the base runs'.
 set -euo pipefail
@@ -18,16 +22,15 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-sweeps/lift_hold}
 SEEDS=${SEEDS:-0-4}
 BUDGET=${BUDGET:-20000}
-VARIANTS=${VARIANTS:-base n3 online notanh avg}
+VARIANTS=${VARIANTS:-base n3 online notanh}
 common=(--tasks lift --methods rad+is+vc --seeds "$SEEDS" --preset cpu --budget "$BUDGET"
         --num-demos 5 --demos-dir demos --workers 1 --threads-per-run 1 --train.mode async)
 flags() {
   case $1 in
-    base) echo "" ;;
+    base) echo "--agent.eval-average-tau 0.01 --train.eval-average-beside true" ;;
     n3) echo "--replay.n-step 3" ;;
     online) echo "--agent.target-encoder false" ;;
     notanh) echo "--agent.feature-tanh false" ;;
-    avg) echo "--agent.eval-average-tau 0.01" ;;
     *) echo "unknown variant $1" >&2; exit 2 ;;
   esac
 }

@@ -193,15 +193,17 @@ MAX_STEP_HELP = (
     "cut every run at this many env steps (compares runs made with different budgets at one budget)"
 )
 EVAL_HELP = (
-    "which evaluations: the runs' own (eval.csv) or the authors' release protocol "
-    "(eval_release.csv, written by runs with --train.release-eval-every)"
+    "which evaluations: the runs' own (eval.csv), the authors' release protocol "
+    "(eval_release.csv, written by runs with --train.release-eval-every) or the averaged "
+    "policy's (eval_average.csv, runs with --train.eval-average-beside)"
 )
+EVAL_CHOICES = ("ours", "release", "average")
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from latentnn.experiments.plots import plot_runs
 
-    default = "plots" if args.eval == "ours" else "plots_release"
+    default = "plots" if args.eval == "ours" else f"plots_{args.eval}"
     out = Path(args.out) if args.out else Path(args.runs) / default
     written = plot_runs(Path(args.runs), out, args.max_step, args.eval)
     for path in written:
@@ -212,7 +214,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from latentnn.experiments.report import write_report
 
-    default = "report" if args.eval == "ours" else "report_release"
+    default = "report" if args.eval == "ours" else f"report_{args.eval}"
     out = Path(args.out) if args.out else Path(args.runs) / default
     path = write_report(
         Path(args.runs),
@@ -418,7 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
     p.add_argument("--out", help="default: <runs>/plots")
     p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)
-    p.add_argument("--eval", choices=("ours", "release"), default="ours", help=EVAL_HELP)
+    p.add_argument("--eval", choices=EVAL_CHOICES, default="ours", help=EVAL_HELP)
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("report", help="markdown report with IQM, CIs and efficiency table")
@@ -427,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)
-    p.add_argument("--eval", choices=("ours", "release"), default="ours", help=EVAL_HELP)
+    p.add_argument("--eval", choices=EVAL_CHOICES, default="ours", help=EVAL_HELP)
     p.add_argument(
         "--target",
         default="full",

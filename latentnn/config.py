@@ -454,6 +454,12 @@ class TrainConfig:
     evaluation (``eval_every``) is unchanged and still drives ``stop_at_success``."""
     release_eval_episodes: int = 20
     """Episodes per release-protocol evaluation."""
+    eval_average_beside: bool = False
+    """With ``agent.eval_average_tau`` > 0: the run's own evaluations act with the online
+    networks (as a run without averaging does) and, right after each, the averaged networks
+    play the same episodes (the same start seeds), logged to ``eval_average.csv``
+    (``latentnn report/plot --eval average``): both policies of one training run, compared
+    on one trajectory. Off: evaluations act with the averaged networks only."""
     checkpoint_every: int = 2000
     """Write a checkpoint every this many env steps."""
     checkpoint_minutes: float = 10.0
@@ -785,6 +791,11 @@ def validate(cfg: Config) -> None:
     if not 0.0 <= cfg.agent.eval_average_tau <= 1.0:
         raise LatentnnError(
             f"agent.eval_average_tau must be in [0, 1], got {cfg.agent.eval_average_tau}"
+        )
+    if cfg.train.eval_average_beside and cfg.agent.eval_average_tau == 0:
+        raise LatentnnError(
+            "train.eval_average_beside evaluates the averaged policy beside the online one: "
+            "it needs agent.eval_average_tau > 0"
         )
     if not 0.0 < cfg.agent.gamma < 1.0:
         raise LatentnnError(f"agent.gamma must be in (0, 1), got {cfg.agent.gamma}")

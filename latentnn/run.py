@@ -34,6 +34,7 @@ RESUMABLE_KEYS = {
     "env.min_step_s",  # how long a step takes, not what it does
     "train.release_eval_every",  # evaluations only: the state they save is the same
     "train.release_eval_episodes",
+    "train.eval_average_beside",
     "train.video_every_evals",
     "train.video_size",
     "train.fast_cpu",
@@ -175,7 +176,7 @@ def make_agent(
         from latentnn.agent.coder import CoderAgent
 
         cls, extra = CoderAgent, {"coder": cfg.coder}
-    return cls(
+    agent = cls(
         cfg.agent,
         obs_shape,
         action_dim,
@@ -187,6 +188,9 @@ def make_agent(
         reward_hook=reward_hook or identity_reward,
         **extra,
     )
+    # the run's own evaluations act online when the averaged policy is evaluated beside
+    agent.eval_averaged = not cfg.train.eval_average_beside
+    return agent
 
 
 def build_trainer(

@@ -7,6 +7,7 @@ The loop only talks to the agent through ``act`` and ``update``.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import time
@@ -147,9 +148,21 @@ def release_eval_due(t_cfg: TrainConfig, step: int, release_evals: int) -> bool:
     return every > 0 and step // every > release_evals
 
 
-def as_release_eval(metrics: dict[str, float]) -> dict[str, float]:
-    """``eval/*`` keys renamed ``eval_release/*`` (logged to eval_release.csv)."""
-    return {k.replace("eval/", "eval_release/", 1): v for k, v in metrics.items()}
+def as_eval(metrics: dict[str, float], ns: str) -> dict[str, float]:
+    """``eval/*`` keys renamed ``<ns>/*`` (logged to <ns>.csv: ``eval_release``,
+    ``eval_average``)."""
+    return {k.replace("eval/", f"{ns}/", 1): v for k, v in metrics.items()}
+
+
+@contextlib.contextmanager
+def averaged_policy(agent: Agent):
+    """Deterministic acts inside use the averaged networks (``agent.eval_average_tau``),
+    also where the run's own evaluations act online (``train.eval_average_beside``)."""
+    old, agent.eval_averaged = agent.eval_averaged, True
+    try:
+        yield
+    finally:
+        agent.eval_averaged = old
 
 
 def episode_success(info: dict) -> bool:
@@ -451,8 +464,26 @@ class Trainer:
             )
         finally:
             bar.close()
-        if metrics is not None:  # None: abandoned on Ctrl-C / SIGTERM
-            self._record_eval(metrics)
+        if metrics is None:  # abandoned on Ctrl-C / SIGTERM
+            return
+        self._record_eval(metrics)
+        if t_cfg.eval_average_beside:  # the same episodes, by the averaged policy
+            bar = self.logger.sub_bar(t_cfg.num_eval_episodes, "eval (averaged policy)", "ep")
+            try:
+                with averaged_policy(self.agent):
+                    metrics = evaluate(
+                        self.env,
+                        self.agent,
+                        t_cfg.num_eval_episodes,
+                        seed,
+                        None,
+                        bar.update,
+                        self._stop_requested,
+                    )
+            finally:
+                bar.close()
+            if metrics is not None:
+                self._record_average_eval(metrics)
 
     def _evaluate_release(self) -> None:
         """``train.release_eval_every``: the authors' protocol, beside the run's own eval."""
@@ -472,13 +503,23 @@ class Trainer:
     def _record_release_eval(self, metrics: dict[str, float], release_evals: int) -> None:
         c = self.counters
         c.release_evals = release_evals
-        metrics = {**as_release_eval(metrics), "eval_release/episode": c.episode}
+        metrics = {**as_eval(metrics, "eval_release"), "eval_release/episode": c.episode}
         metrics["eval_release/wall_clock_s"] = time.perf_counter() - self._started
         self.logger.log(metrics, c.step)
         self.logger.message(
             f"step {c.step}: release-protocol eval success "
             f"{metrics['eval_release/success_rate']:.2f} over "
             f"{self.cfg.train.release_eval_episodes} episodes"
+        )
+
+    def _record_average_eval(self, metrics: dict[str, float]) -> None:
+        c = self.counters
+        metrics = {**as_eval(metrics, "eval_average"), "eval_average/episode": c.episode}
+        metrics["eval_average/wall_clock_s"] = time.perf_counter() - self._started
+        self.logger.log(metrics, c.step)
+        self.logger.message(
+            f"step {c.step}: averaged-policy eval success "
+            f"{metrics['eval_average/success_rate']:.2f}"
         )
 
     def _record_eval(self, metrics: dict[str, float]) -> None:

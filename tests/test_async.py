@@ -240,7 +240,8 @@ def test_async_checkpoints_wait_for_the_evaluations_of_their_episode_end(
     tmp_path, fake_demos, monkeypatch
 ):
     """A checkpoint taken before the actor's evaluation of an episode end came in would
-    have a resumed run evaluate that point again: every checkpoint comes after them."""
+    have a resumed run evaluate that point again: every checkpoint comes after them (the
+    run's own, the averaged policy's beside it, the release protocol's)."""
     every, release = 2, 50
     cfg = async_config(
         **{
@@ -250,6 +251,8 @@ def test_async_checkpoints_wait_for_the_evaluations_of_their_episode_end(
             "train.checkpoint_minutes": 1e-9,  # one at every episode end it may
             "train.release_eval_every": release,
             "train.release_eval_episodes": 2,
+            "agent.eval_average_tau": 0.05,
+            "train.eval_average_beside": True,
         }
     )
     trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
@@ -257,12 +260,16 @@ def test_async_checkpoints_wait_for_the_evaluations_of_their_episode_end(
 
     def recording_checkpoint():
         c = trainer.counters
-        seen.append((c.episode, c.num_evals, trainer._evals_owed))
+        averaged = tmp_path / "run" / "eval_average.csv"
+        n_averaged = len(read_csv(averaged)) if averaged.exists() else 0
+        seen.append((c.episode, c.num_evals, trainer._evals_owed, n_averaged))
         save()
 
     monkeypatch.setattr(trainer, "checkpoint", recording_checkpoint)
     trainer.run()
     assert len(seen) > 5
-    for episode, num_evals, owed in seen:
-        assert owed == 0 and num_evals == episode // every
+    for episode, num_evals, owed, n_averaged in seen:
+        assert owed == 0 and num_evals == episode // every == n_averaged
     assert trainer.counters.release_evals == len(read_csv(tmp_path / "run" / "eval_release.csv"))
+    ours, averaged = (read_csv(tmp_path / "run" / f"{ns}.csv") for ns in ("eval", "eval_average"))
+    assert [r["step"] for r in averaged] == [r["step"] for r in ours] and len(ours) > 5

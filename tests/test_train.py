@@ -357,3 +357,43 @@ def test_release_protocol_evals_leave_training_unchanged(tmp_path, fake_demos):
     assert (tmp_path / "run50" / "eval_release.csv").exists()
     assert not (tmp_path / "run0" / "eval_release.csv").exists()
     assert all(torch.equal(a, b) for a, b in zip(*params))
+
+
+def test_averaged_policy_evaluated_beside_the_online_one_on_the_same_episodes(tmp_path, fake_demos):
+    """``train.eval_average_beside``: eval.csv is what a run without averaging writes, and
+    eval_average.csv what a run evaluating only with the averaged networks writes (sync
+    runs are bit-reproducible and evaluations do not touch training); ``report --eval
+    average`` reads it."""
+    from latentnn.experiments.report import build_report
+
+    def run(name: str, **overrides) -> None:
+        cfg = debug_config(
+            **{
+                "train.steps": 160,
+                "train.eval_every": 3,
+                "agent.actor_update_every": 1,
+                **overrides,
+            }
+        )
+        build_trainer(cfg, fake_demos, tmp_path / name, progress=False).run()
+
+    def evals(name: str, ns: str = "eval") -> list[tuple[int, float, float]]:
+        rows = read_csv(tmp_path / name / f"{ns}.csv")
+        return [
+            (int(r["step"]), float(r[f"{ns}/success_rate"]), float(r[f"{ns}/return"])) for r in rows
+        ]
+
+    avg = {"agent.eval_average_tau": 0.05}
+    run("online")
+    run("averaged", **avg)
+    run("both", **avg, **{"train.eval_average_beside": True})
+    online, averaged = evals("online"), evals("averaged")
+    assert online != averaged and len(online) >= 2  # the two policies act differently
+    assert evals("both") == online
+    assert evals("both", "eval_average") == averaged
+    rep = build_report(tmp_path / "both", num_bootstrap=50, evals="average")
+    last3 = np.mean([s for _, s, _ in averaged[-3:]])
+    assert rep["runs"][0]["final_success"] == pytest.approx(last3)
+    assert "averaged policy" in rep["markdown"]
+    with pytest.raises(LatentnnError, match="eval_average_tau > 0"):
+        debug_config(**{"train.eval_average_beside": True})

@@ -108,6 +108,7 @@ class SACAgent:
         # agent.eval_average_tau: the averaged pair that evaluations act with (once
         # there has been an update)
         self.eval_encoder = self.eval_actor = None
+        self.eval_averaged = True  # deterministic acts use the pair (train.eval_average_beside)
         if cfg.eval_average_tau > 0:
             self.eval_encoder = copy.deepcopy(self.encoder).requires_grad_(False)
             self.eval_actor = copy.deepcopy(self.actor).requires_grad_(False)
@@ -160,9 +161,10 @@ class SACAgent:
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """obs: uint8 [6, H, W] -> action float32 [A] in [-1, 1] (centre crop).
         ``deterministic`` (evaluation): the mean action, of the averaged networks when
-        ``eval_average_tau`` > 0."""
+        ``eval_average_tau`` > 0 (and ``eval_averaged``)."""
         encoder, actor = self.encoder, self.actor
-        if deterministic and self.eval_actor is not None and self.num_updates > 0:
+        averaged = self.eval_averaged and self.eval_actor is not None
+        if deterministic and averaged and self.num_updates > 0:
             encoder, actor = self.eval_encoder, self.eval_actor
         x = torch.as_tensor(obs, device=self.device)[None]
         x = self._prep(center_crop(x, self.crop_size))

@@ -26,6 +26,8 @@ from latentnn.experiments.results import RunResult, group, load_runs  # noqa: E4
 from latentnn.experiments.stats import common_grid, curve_band  # noqa: E402
 
 #: fixed colours so a method looks the same in every figure
+#: the y label's suffix per evaluation (``results.EVALS``)
+EVAL_LABELS = {"ours": "", "release": " (release protocol)", "average": " (averaged policy)"}
 COLORS = {
     "rad": "tab:gray",
     "rad+is": "tab:blue",
@@ -115,7 +117,7 @@ def plot_runs(
             w.writerows(rows)
         written.append(csv_path)
         if rows:
-            label = "eval success rate" + (" (release protocol)" if evals == "release" else "")
+            label = "eval success rate" + EVAL_LABELS[evals]
             plot_task(task, rows, out / f"{task}.png", label)
             written.append(out / f"{task}.png")
     return written

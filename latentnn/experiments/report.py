@@ -21,7 +21,14 @@ import numpy as np
 
 from latentnn.errors import LatentnnError
 from latentnn.experiments import stats
-from latentnn.experiments.results import FINAL_EVALS, RunResult, group, load_runs, method_order
+from latentnn.experiments.results import (
+    EVAL_SOURCES,
+    FINAL_EVALS,
+    RunResult,
+    group,
+    load_runs,
+    method_order,
+)
 from latentnn.experiments.runner import ERROR_FILE
 
 BASELINE_TARGET = "full"
@@ -228,13 +235,12 @@ def _markdown(
         "",
         *(
             [
-                "Evaluations: the authors' release protocol (`train.release_eval_every`, "
-                "eval_release.csv), not the runs' own. Runs without such evaluations: "
-                f"{sum(len(r.eval_success) == 0 for r in runs)} (their final success is "
-                "unknown and left out).",
+                f"Evaluations: {EVAL_SOURCES[evals]}, not the runs' own. Runs without such "
+                f"evaluations: {sum(len(r.eval_success) == 0 for r in runs)} (their final "
+                "success is unknown and left out).",
                 "",
             ]
-            if evals == "release"
+            if evals in EVAL_SOURCES
             else []
         ),
         "## Final success rate",

@@ -2,8 +2,9 @@
 
 A run is any folder under the root that holds ``config.yaml``. Its eval curve
 comes from ``eval.csv`` (or, with ``evals="release"``, from ``eval_release.csv``: the
-authors' protocol, ``train.release_eval_every``); it counts as finished when
-``done.json`` (written by ``latentnn sweep``) covers the config's budget, or, for runs
+authors' protocol, ``train.release_eval_every``; with ``evals="average"``, from
+``eval_average.csv``: the averaged policy, ``train.eval_average_beside``); it counts as
+finished when ``done.json`` (written by ``latentnn sweep``) covers the config's budget, or, for runs
 without one, when ``train.csv`` reached the budget.
 """
 
@@ -121,12 +122,18 @@ def _elapsed_from_train_csv(rows: list[dict[str, str]]) -> float | None:
 
 
 #: which evaluation a report reads: the run's own, or the authors' protocol (if logged)
-EVALS = {"ours": "eval", "release": "eval_release"}
+EVALS = {"ours": "eval", "release": "eval_release", "average": "eval_average"}
+#: what each is, for reports: the file and the setting that writes it (none for ours)
+EVAL_SOURCES = {
+    "release": "the authors' release protocol (`train.release_eval_every`, eval_release.csv)",
+    "average": "the averaged policy's (`train.eval_average_beside`, eval_average.csv)",
+}
 
 
 def load_run(path: Path, evals: str = "ours") -> RunResult | None:
     """One run folder, or None if ``config.yaml`` is unreadable. ``evals``: ``ours``
-    (eval.csv) or ``release`` (eval_release.csv, ``train.release_eval_every``)."""
+    (eval.csv), ``release`` (eval_release.csv, ``train.release_eval_every``) or ``average``
+    (eval_average.csv, ``train.eval_average_beside``)."""
     path = Path(path)
     try:
         cfg = yaml.safe_load((path / "config.yaml").read_text())

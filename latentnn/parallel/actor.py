@@ -17,6 +17,8 @@ Messages (tuples, first item the kind):
   ("eval", metrics)                                 after ``train.eval_every`` episodes
   ("eval_release", metrics, release_evals)          a release-protocol evaluation
                                                     (``train.release_eval_every``)
+  ("eval_average", metrics)                         the averaged policy, after "eval"
+                                                    (``train.eval_average_beside``)
   ("done",)                                         the step budget is reached
   ("error", text)                                   the actor failed (traceback)
 """
@@ -108,6 +110,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     from latentnn.train import (
         EVAL_SEED_BASE,
         RELEASE_EVAL_SEED_BASE,
+        averaged_policy,
         episode_success,
         evaluate,
         release_eval_due,
@@ -182,13 +185,18 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
                 video = None
                 if t_cfg.video_every_evals and num_evals % t_cfg.video_every_evals == 0:
                     video = Path(spec.run_dir) / "videos" / f"eval_{step:07d}.mp4"
-                metrics = run_eval(
-                    t_cfg.num_eval_episodes, EVAL_SEED_BASE + 1000 * num_evals, video
-                )
+                seed = EVAL_SEED_BASE + 1000 * num_evals
+                metrics = run_eval(t_cfg.num_eval_episodes, seed, video)
                 if metrics is None:  # stopped during the evaluation
                     break
                 num_evals += 1
                 send(("eval", metrics))
+                if t_cfg.eval_average_beside:  # the same episodes, by the averaged policy
+                    with averaged_policy(agent):
+                        metrics = run_eval(t_cfg.num_eval_episodes, seed)
+                    if metrics is None:
+                        break
+                    send(("eval_average", metrics))
             if release_eval_due(t_cfg, step, release_evals):
                 release_evals = step // t_cfg.release_eval_every
                 seed = RELEASE_EVAL_SEED_BASE + 1000 * release_evals
