@@ -16,7 +16,8 @@
 #   latentnn plot --runs $OUT --out benchmarks/results/lift_hold
 #   latentnn report --runs $OUT/base --eval average --out benchmarks/results/lift_hold/averaged
 # The target: every seed that reaches 0.8 stays >= 0.6 on every later eval, and the
-# median steps to 0.8 is no worse than the base runs'.
+# median steps to 0.8 is no worse than the base runs' (the report's "Success that holds"
+# and "Sample efficiency" tables).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-sweeps/lift_hold}

@@ -317,6 +317,11 @@ def test_steps_to_first_success_and_convergence():
     assert stats.steps_to_convergence(steps, np.ones(8)) == 100
     assert math.isnan(stats.steps_to_convergence(steps, [0] * 7 + [1]))  # one lucky eval
     assert math.isnan(stats.steps_to_convergence(steps, [1] * 7 + [0.5]))  # falls off at the end
+    # does success hold: the lowest eval after the first >= 0.8 (0.8 at step 400)
+    assert stats.lowest_after_threshold(curve) == 0.6
+    assert stats.lowest_after_threshold([0.0, 1.0, 0.0, 0.9]) == 0.0  # the Lift collapse
+    assert math.isnan(stats.lowest_after_threshold([0.2, 0.5]))  # never reached
+    assert math.isnan(stats.lowest_after_threshold([0.2, 0.9]))  # nothing after it
 
 
 def test_interpolation_onto_common_grid():
@@ -427,6 +432,12 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
     assert eff["lift", "rad"]["convergence"] == "not reached (0/3)"
     assert eff["lift", "full"]["wall_clock_min"] == "10.0 ± 0.0"
     assert (eff["lift", "full"]["num_demos"], eff["lift", "full"]["demo_steps"]) == ("5", "94")
+    # after the first 0.9 (step 300): 0.9 then the final 1.0 / 0.9 / 0.8, all >= 0.6
+    assert (eff["lift", "full"]["held"], eff["lift", "full"]["lowest_after_80"]) == (
+        "3/3",
+        "0.9/0.9/0.8",
+    )
+    assert (eff["lift", "rad"]["held"], eff["lift", "rad"]["lowest_after_80"]) == ("-", "-")
 
     md = rep["markdown"]
     assert "14 runs: 12 finished, 1 unfinished, 1 crashed" in md
@@ -434,6 +445,7 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
     assert "| lift | rad | 3/5 | 0.10 ± 0.03 |" in md
     assert "full > rad | 1.00 [1.00, 1.00] | 2 |" in md
     assert "| 200/500 | 0.50 |" in md and "RuntimeError: boom" in md
+    assert "| lift | full | 3/3 | 0.9/0.9/0.8 |" in md
 
     # the CLI writes the report and every CSV; plot from the CLI too
     assert main(["report", "--runs", str(root), "--out", str(tmp_path / "rep")]) == 0

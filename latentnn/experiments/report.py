@@ -85,6 +85,7 @@ def run_rows(runs: list[RunResult]) -> list[dict[str, Any]]:
                 "first_success_step": r.first_success_step,
                 "first_80_step": r.first_80_step,
                 "convergence_step": r.convergence_step,
+                "lowest_after_80": r.lowest_after_80,
                 "elapsed_s": r.elapsed,
                 "elapsed_estimated": r.elapsed_estimated,
                 "num_demos": r.num_demos,
@@ -100,6 +101,18 @@ def _reached(values: list[float], digits: int = 0) -> str:
     if not got:
         return f"not reached (0/{len(values)})"
     return f"{_pm(got, digits)} ({len(got)}/{len(values)})"
+
+
+#: "success holds": every eval after the first >= 0.8 stays at least this high
+HOLD_FLOOR = 0.6
+
+
+def _held(lows: list[float]) -> str:
+    """How many of the runs with evals after their first >= 0.8 never fell below
+    ``HOLD_FLOOR`` after it."""
+    if not lows:
+        return "-"
+    return f"{sum(v >= HOLD_FLOOR for v in lows)}/{len(lows)}"
 
 
 def _counts(values: list[int | None]) -> str:
@@ -147,6 +160,7 @@ def build_report(
             to80 = [r.first_80_step for r in fin]
             to80_min = [r.first_80_minutes for r in fin if r.eval_clock is not None]
             wall = [r.elapsed for r in fin if r.elapsed is not None]
+            lows = [r.lowest_after_80 for r in fin if not math.isnan(r.lowest_after_80)]
             eff_rows.append(
                 {
                     "task": task,
@@ -160,6 +174,8 @@ def build_report(
                     "convergence": _reached(conv) if fin else "-",
                     "wall_clock_min": _pm([w / 60 for w in wall], 1) if wall else "-",
                     "wall_clock_estimated": any(r.elapsed_estimated for r in fin),
+                    "held": _held(lows) if fin else "-",
+                    "lowest_after_80": "/".join(f"{v:.1f}" for v in lows) or "-",
                 }
             )
 
@@ -338,6 +354,18 @@ def _markdown(
             )
             for r in rep["efficiency"]
         ],
+    )
+    out += [
+        "## Success that holds",
+        "",
+        f"Of the finished runs with evaluations after their first one >= 0.8: how many "
+        f"stayed >= {HOLD_FLOOR} on every later evaluation, and each one's lowest later "
+        "success rate.",
+        "",
+    ]
+    out += _table(
+        ("task", "method", f"held >= {HOLD_FLOOR}", "lowest success after the first >= 80%"),
+        [(r["task"], r["method"], r["held"], r["lowest_after_80"]) for r in rep["efficiency"]],
     )
     pending = [r for r in runs if not r.finished]
     out += ["## Unfinished runs", ""]

@@ -81,6 +81,12 @@ class RunResult:
         return stats.steps_to_threshold(self.eval_clock, self.eval_success) / 60
 
     @property
+    def lowest_after_80(self) -> float:
+        """Lowest eval success after the first eval >= 0.8 (NaN: not reached, or none
+        after it)."""
+        return stats.lowest_after_threshold(self.eval_success)
+
+    @property
     def convergence_step(self) -> float:
         return stats.steps_to_convergence(self.eval_steps, self.eval_success)
 

@@ -236,6 +236,16 @@ def steps_to_convergence(
     return float(s[start])
 
 
+def lowest_after_threshold(success: ArrayLike, threshold: float = 0.8) -> float:
+    """Lowest success rate of the evals after the first one >= ``threshold`` (does success
+    hold once reached?); NaN if the threshold was never reached or no eval came after."""
+    p = np.asarray(success, dtype=np.float64)
+    hit = np.flatnonzero(p >= threshold)
+    if not len(hit) or hit[0] + 1 >= len(p):
+        return np.nan
+    return float(p[hit[0] + 1 :].min())
+
+
 # ---- curves -------------------------------------------------------------------------
 def common_grid(step_arrays: Sequence[ArrayLike], num: int | None = None) -> np.ndarray:
     """A step grid shared by several eval curves.
