@@ -468,58 +468,48 @@ class Trainer:
             return
         self._record_eval(metrics)
         if t_cfg.eval_average_beside:  # the same episodes, by the averaged policy
-            bar = self.logger.sub_bar(t_cfg.num_eval_episodes, "eval (averaged policy)", "ep")
-            try:
-                with averaged_policy(self.agent):
-                    metrics = evaluate(
-                        self.env,
-                        self.agent,
-                        t_cfg.num_eval_episodes,
-                        seed,
-                        None,
-                        bar.update,
-                        self._stop_requested,
-                    )
-            finally:
-                bar.close()
+            n = t_cfg.num_eval_episodes
+            metrics = self._side_eval(n, seed, "averaged policy", averaged=True)
             if metrics is not None:
                 self._record_average_eval(metrics)
 
     def _evaluate_release(self) -> None:
         """``train.release_eval_every``: the authors' protocol, beside the run's own eval."""
         c, t_cfg = self.counters, self.cfg.train
-        n = t_cfg.release_eval_episodes
-        bar = self.logger.sub_bar(n, "eval (release protocol)", "ep")
-        try:
-            seed = RELEASE_EVAL_SEED_BASE + 1000 * (c.step // t_cfg.release_eval_every)
-            metrics = evaluate(
-                self.env, self.agent, n, seed, None, bar.update, self._stop_requested
-            )
-        finally:
-            bar.close()
+        seed = RELEASE_EVAL_SEED_BASE + 1000 * (c.step // t_cfg.release_eval_every)
+        metrics = self._side_eval(t_cfg.release_eval_episodes, seed, "release protocol")
         if metrics is not None:
             self._record_release_eval(metrics, c.step // t_cfg.release_eval_every)
 
+    def _side_eval(
+        self, n: int, seed: int, label: str, averaged: bool = False
+    ) -> dict[str, float] | None:
+        """``n`` episodes from ``seed`` beside the run's own evaluation (no video), with
+        the averaged networks if ``averaged``; None if abandoned."""
+        bar = self.logger.sub_bar(n, f"eval ({label})", "ep")
+        try:
+            with averaged_policy(self.agent) if averaged else contextlib.nullcontext():
+                return evaluate(
+                    self.env, self.agent, n, seed, None, bar.update, self._stop_requested
+                )
+        finally:
+            bar.close()
+
     def _record_release_eval(self, metrics: dict[str, float], release_evals: int) -> None:
-        c = self.counters
-        c.release_evals = release_evals
-        metrics = {**as_eval(metrics, "eval_release"), "eval_release/episode": c.episode}
-        metrics["eval_release/wall_clock_s"] = time.perf_counter() - self._started
-        self.logger.log(metrics, c.step)
-        self.logger.message(
-            f"step {c.step}: release-protocol eval success "
-            f"{metrics['eval_release/success_rate']:.2f} over "
-            f"{self.cfg.train.release_eval_episodes} episodes"
-        )
+        self.counters.release_evals = release_evals
+        self._log_side_eval(metrics, "eval_release", "release-protocol")
 
     def _record_average_eval(self, metrics: dict[str, float]) -> None:
+        self._log_side_eval(metrics, "eval_average", "averaged-policy")
+
+    def _log_side_eval(self, metrics: dict[str, float], ns: str, what: str) -> None:
+        """Log an evaluation beside the run's own to ``<ns>.csv``."""
         c = self.counters
-        metrics = {**as_eval(metrics, "eval_average"), "eval_average/episode": c.episode}
-        metrics["eval_average/wall_clock_s"] = time.perf_counter() - self._started
+        metrics = {**as_eval(metrics, ns), f"{ns}/episode": c.episode}
+        metrics[f"{ns}/wall_clock_s"] = time.perf_counter() - self._started
         self.logger.log(metrics, c.step)
         self.logger.message(
-            f"step {c.step}: averaged-policy eval success "
-            f"{metrics['eval_average/success_rate']:.2f}"
+            f"step {c.step}: {what} eval success {metrics[f'{ns}/success_rate']:.2f}"
         )
 
     def _record_eval(self, metrics: dict[str, float]) -> None:
