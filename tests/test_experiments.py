@@ -282,6 +282,7 @@ def test_rliable_computes_the_aggregates_where_its_layout_holds():
     equal = {"a": [0.0, 0.2, 1.0, 1.0], "b": [0.4, 0.4, 0.6, 0.6]}
     assert stats.backend(equal) == stats.RLIABLE
     assert stats.backend({"a": [0.0], "b": [1.0, 1.0]}) == stats.OURS
+    assert stats.backend({}) == stats.backend({"a": [float("nan")]}) == "-"  # nothing computed
     point, lo, hi = stats.aggregate_ci(equal, "iqm", num_bootstrap=300)
     # pooled 0, .2, .4, .4, .6, .6, 1, 1 -> middle four .4, .4, .6, .6
     assert point == pytest.approx(0.5) and lo <= 0.5 <= hi

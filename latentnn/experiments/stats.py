@@ -80,7 +80,10 @@ def _matrix(tasks: dict[str, np.ndarray]) -> np.ndarray | None:
 
 
 def backend(*scores_by_task: Mapping[str, ArrayLike]) -> str:
-    """Which library computes the aggregates of these score sets (``RLIABLE`` or ``OURS``)."""
+    """Which library computes the aggregates of these score sets (``RLIABLE`` or ``OURS``;
+    "-" when a set has no scores, so nothing is computed)."""
+    if any(not _clean(s) for s in scores_by_task):
+        return "-"
     try:
         import rliable  # noqa: F401
     except ImportError:
