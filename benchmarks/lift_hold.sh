@@ -5,7 +5,9 @@
 #           its evaluations act online (eval.csv, as the default does) and an averaged
 #           (Polyak) actor and encoder play the same episodes after each
 #           (--agent.eval-average-tau 0.01 --train.eval-average-beside true:
-#           eval_average.csv), the fourth lever, paired with base by trajectory
+#           eval_average.csv), the fourth lever, paired with base by trajectory; its
+#           runs spend twice as long evaluating, so compare variants by env steps, not
+#           by wall clock
 #   n3      3-step TD targets (replay.n_step 3)
 #   online  a' from the online encoder's features (agent.target_encoder false)
 #   notanh  no tanh on the RL features (agent.feature_tanh false; the authors' encoder)

@@ -418,14 +418,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plot", help="success rate vs env steps per task (PNG + CSV)")
     p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
-    p.add_argument("--out", help="default: <runs>/plots")
+    p.add_argument("--out", help="default: <runs>/plots (plots_<eval> with --eval)")
     p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)
     p.add_argument("--eval", choices=EVAL_CHOICES, default="ours", help=EVAL_HELP)
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("report", help="markdown report with IQM, CIs and efficiency table")
     p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
-    p.add_argument("--out", help="default: <runs>/report")
+    p.add_argument("--out", help="default: <runs>/report (report_<eval> with --eval)")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.add_argument("--max-step", type=int, help=MAX_STEP_HELP)

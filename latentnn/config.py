@@ -297,8 +297,9 @@ class AgentConfig:
     eval_average_tau: float = 0.0
     """> 0: evaluations act with Polyak averages of the encoder and the actor, started from
     the networks of the first actor update and moved at this rate at every later one (a
-    policy smoothed over the last ~1 / tau actor updates); training episodes keep the
-    online networks. 0 = off (the paper)."""
+    policy smoothed over the last ~1 / tau actor updates; with
+    ``train.eval_average_beside``, only the evaluations beside the run's own); training
+    episodes keep the online networks. 0 = off (the paper)."""
 
 
 @dataclass
@@ -459,7 +460,10 @@ class TrainConfig:
     networks (as a run without averaging does) and, right after each, the averaged networks
     play the same episodes (the same start seeds), logged to ``eval_average.csv``
     (``latentnn report/plot --eval average``): both policies of one training run, compared
-    on one trajectory. Off: evaluations act with the averaged networks only."""
+    on one trajectory. What follows the run's own evaluation follows the online policy
+    then: ``stop_at_success``, the release-protocol evaluation and ``latentnn eval``.
+    Off: evaluations act with the averaged networks only. Not changeable on resume (it
+    changes what eval.csv measures)."""
     checkpoint_every: int = 2000
     """Write a checkpoint every this many env steps."""
     checkpoint_minutes: float = 10.0

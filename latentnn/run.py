@@ -34,7 +34,6 @@ RESUMABLE_KEYS = {
     "env.min_step_s",  # how long a step takes, not what it does
     "train.release_eval_every",  # evaluations only: the state they save is the same
     "train.release_eval_episodes",
-    "train.eval_average_beside",
     "train.video_every_evals",
     "train.video_size",
     "train.fast_cpu",

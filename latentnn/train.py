@@ -464,14 +464,17 @@ class Trainer:
             )
         finally:
             bar.close()
+        averaged = None
+        if metrics is not None and t_cfg.eval_average_beside:
+            # the same episodes by the averaged policy; both are recorded or neither, so
+            # a resumed run's eval.csv and eval_average.csv stay paired row by row
+            n = t_cfg.num_eval_episodes
+            averaged = self._side_eval(n, seed, "averaged policy", averaged=True)
+            if averaged is None:
+                return
         if metrics is None:  # abandoned on Ctrl-C / SIGTERM
             return
-        self._record_eval(metrics)
-        if t_cfg.eval_average_beside:  # the same episodes, by the averaged policy
-            n = t_cfg.num_eval_episodes
-            metrics = self._side_eval(n, seed, "averaged policy", averaged=True)
-            if metrics is not None:
-                self._record_average_eval(metrics)
+        self._record_eval(metrics, averaged)
 
     def _evaluate_release(self) -> None:
         """``train.release_eval_every``: the authors' protocol, beside the run's own eval."""
@@ -499,9 +502,6 @@ class Trainer:
         self.counters.release_evals = release_evals
         self._log_side_eval(metrics, "eval_release", "release-protocol")
 
-    def _record_average_eval(self, metrics: dict[str, float]) -> None:
-        self._log_side_eval(metrics, "eval_average", "averaged-policy")
-
     def _log_side_eval(self, metrics: dict[str, float], ns: str, what: str) -> None:
         """Log an evaluation beside the run's own to ``<ns>.csv``."""
         c = self.counters
@@ -512,7 +512,11 @@ class Trainer:
             f"step {c.step}: {what} eval success {metrics[f'{ns}/success_rate']:.2f}"
         )
 
-    def _record_eval(self, metrics: dict[str, float]) -> None:
+    def _record_eval(
+        self, metrics: dict[str, float], averaged: dict[str, float] | None = None
+    ) -> None:
+        """The run's own evaluation, and the averaged policy's on the same episodes
+        (``train.eval_average_beside``)."""
         c = self.counters
         c.num_evals += 1
         c.last_success_rate = metrics["eval/success_rate"]
@@ -526,6 +530,8 @@ class Trainer:
             f"step {c.step}: eval success {c.last_success_rate:.2f} "
             f"return {metrics['eval/return']:.1f} ({metrics['eval/wall_clock_s'] / 60:.1f} min)"
         )
+        if averaged is not None:
+            self._log_side_eval(averaged, "eval_average", "averaged-policy")
 
     def _flush(self) -> None:
         """Log the means of what accumulated since the last flush, with the env steps/s

@@ -273,3 +273,8 @@ def test_async_checkpoints_wait_for_the_evaluations_of_their_episode_end(
     assert trainer.counters.release_evals == len(read_csv(tmp_path / "run" / "eval_release.csv"))
     ours, averaged = (read_csv(tmp_path / "run" / f"{ns}.csv") for ns in ("eval", "eval_average"))
     assert [r["step"] for r in averaged] == [r["step"] for r in ours] and len(ours) > 5
+    # each pair played the same weights (the averaged pair of the online eval's pull)
+    versions = [
+        (r["eval/policy_version"], a["eval_average/policy_version"]) for r, a in zip(ours, averaged)
+    ]
+    assert all(o == a for o, a in versions) and float(versions[-1][0]) > 0

@@ -436,7 +436,7 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
     # after the first 0.9 (step 300): 0.9 then the final 1.0 / 0.9 / 0.8, all >= 0.6
     assert (eff["lift", "full"]["held"], eff["lift", "full"]["lowest_after_80"]) == (
         "3/3",
-        "0.9/0.9/0.8",
+        "0.90/0.90/0.80",
     )
     assert (eff["lift", "rad"]["held"], eff["lift", "rad"]["lowest_after_80"]) == ("-", "-")
 
@@ -446,7 +446,7 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
     assert "| lift | rad | 3/5 | 0.10 ± 0.03 |" in md
     assert "full > rad | 1.00 [1.00, 1.00] | 2 |" in md
     assert "| 200/500 | 0.50 |" in md and "RuntimeError: boom" in md
-    assert "| lift | full | 3/3 | 0.9/0.9/0.8 |" in md
+    assert "| lift | full | 3/3 | 0.90/0.90/0.80 |" in md
 
     # the CLI writes the report and every CSV; plot from the CLI too
     assert main(["report", "--runs", str(root), "--out", str(tmp_path / "rep")]) == 0

@@ -221,3 +221,34 @@ def test_eval_average_follows_the_actor_by_tau_and_evaluations_act_with_it(rng):
         assert torch.equal(a, b)
     # off by default: no averaged copies, evaluations act with the online networks
     assert make_agent(debug_config()).eval_actor is None
+
+
+def test_the_actor_process_acts_with_the_averaged_pair_it_pulls(rng):
+    """An async actor builds its own agent and only copies weights: after
+    ``pull_weights`` its averaged evaluations are the learner's (its update count follows
+    the version), its online acts the learner's online ones."""
+    import multiprocessing as mp
+
+    from latentnn.parallel.actor import pull_weights
+    from latentnn.parallel.weights import WeightBoard
+    from latentnn.train import averaged_policy
+
+    cfg = debug_config(**{"agent.eval_average_tau": 0.25, "agent.actor_update_every": 1})
+    learner, actor = make_agent(cfg), make_agent(cfg, seed=1)
+    learner.eval_averaged = actor.eval_averaged = False  # train.eval_average_beside
+    buf = fake_buffer(cfg)
+    for step in range(3):
+        learner.update(buf.sample(16, 0.15, rng), step=step)
+    board = WeightBoard(learner.acting_modules(), mp.get_context("spawn"))
+    board.publish(learner.acting_modules(), learner.num_updates)
+    nets = actor.acting_modules()
+    assert pull_weights(board, nets, actor, -1) == learner.num_updates == actor.num_updates
+    obs = buf.frames[0]
+    acts = {}  # (averaged, online) deterministic action of each side
+    for name, agent in (("learner", learner), ("actor", actor)):
+        with averaged_policy(agent):
+            averaged = agent.act(obs, deterministic=True)
+        acts[name] = averaged, agent.act(obs, deterministic=True)
+    assert np.allclose(acts["actor"][0], acts["learner"][0], atol=1e-6)
+    assert np.allclose(acts["actor"][1], acts["learner"][1], atol=1e-6)
+    assert not np.allclose(*acts["actor"], atol=1e-4)  # the two pairs act differently

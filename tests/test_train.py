@@ -397,3 +397,19 @@ def test_averaged_policy_evaluated_beside_the_online_one_on_the_same_episodes(tm
     assert "averaged policy" in rep["markdown"]
     with pytest.raises(LatentnnError, match="eval_average_tau > 0"):
         debug_config(**{"train.eval_average_beside": True})
+
+
+def test_an_averaged_eval_abandoned_on_stop_records_neither(tmp_path, fake_demos, monkeypatch):
+    """Both evaluations of a point are recorded or neither: a resumed run evaluates that
+    point again, so eval.csv and eval_average.csv stay paired row by row."""
+    cfg = debug_config(
+        **{"train.steps": 40, "agent.eval_average_tau": 0.05, "train.eval_average_beside": True}
+    )
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    trainer._evaluate()
+    assert trainer.counters.num_evals == 1
+    monkeypatch.setattr(trainer, "_side_eval", lambda *a, **k: None)  # stopped meanwhile
+    trainer._evaluate()
+    assert trainer.counters.num_evals == 1
+    for ns in ("eval", "eval_average"):
+        assert len(read_csv(tmp_path / "run" / f"{ns}.csv")) == 1

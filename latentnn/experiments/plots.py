@@ -25,9 +25,9 @@ from latentnn.errors import LatentnnError  # noqa: E402
 from latentnn.experiments.results import RunResult, group, load_runs  # noqa: E402
 from latentnn.experiments.stats import common_grid, curve_band  # noqa: E402
 
-#: fixed colours so a method looks the same in every figure
 #: the y label's suffix per evaluation (``results.EVALS``)
 EVAL_LABELS = {"ours": "", "release": " (release protocol)", "average": " (averaged policy)"}
+#: fixed colours so a method looks the same in every figure
 COLORS = {
     "rad": "tab:gray",
     "rad+is": "tab:blue",

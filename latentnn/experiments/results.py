@@ -127,7 +127,8 @@ def _elapsed_from_train_csv(rows: list[dict[str, str]]) -> float | None:
     return total if prev else None
 
 
-#: which evaluation a report reads: the run's own, or the authors' protocol (if logged)
+#: which evaluation a report reads: the run's own, the authors' protocol or the averaged
+#: policy's (if logged)
 EVALS = {"ours": "eval", "release": "eval_release", "average": "eval_average"}
 #: what each is, for reports: the file and the setting that writes it (none for ours)
 EVAL_SOURCES = {

@@ -14,17 +14,19 @@ Messages (tuples, first item the kind):
    metrics)                                         metrics: the env's info["metrics"] or None
   ("eval_start", num_episodes)                      an evaluation begins
   ("eval_episode", episodes_done)                   during an evaluation (progress)
-  ("eval", metrics)                                 after ``train.eval_every`` episodes
+  ("eval", metrics, averaged)                       after ``train.eval_every`` episodes;
+                                                    averaged: the averaged policy on the
+                                                    same episodes and weights
+                                                    (``train.eval_average_beside``), or None
   ("eval_release", metrics, release_evals)          a release-protocol evaluation
                                                     (``train.release_eval_every``)
-  ("eval_average", metrics)                         the averaged policy, after "eval"
-                                                    (``train.eval_average_beside``)
   ("done",)                                         the step budget is reached
   ("error", text)                                   the actor failed (traceback)
 """
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import signal
 import sys
@@ -65,6 +67,16 @@ class Channels:
     stop: object  # ctx.Event
     allowed_step: object  # ctx.Value("q"): the actor may act while its step < this
     board: object  # WeightBoard
+
+
+def pull_weights(board, nets: dict, agent, have: int) -> int:
+    """The newest weights from ``board`` into the actor's networks (``WeightBoard.pull``);
+    the agent's update count follows the version it now holds, as the learner's agent's
+    did when it published them (an averaged eval policy acts only once there has been an
+    update)."""
+    version = board.pull(nets, have)
+    agent.num_updates = max(version, 0)
+    return version
 
 
 class _Sender:
@@ -125,7 +137,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     nets = agent.acting_modules()
     torch.manual_seed(t_cfg.seed * 1_000_003 + spec.start_step)
     rng = np.random.default_rng([t_cfg.seed, spec.start_step])
-    version = ch.board.pull(nets, -1)
+    version = pull_weights(ch.board, nets, agent, -1)
     step, episode, num_evals = spec.start_step, spec.start_episode, spec.start_num_evals
     release_evals = spec.start_release_evals
 
@@ -135,16 +147,31 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
         send(("reset", obs))
         return obs
 
-    def run_eval(n: int, seed: int, video: Path | None = None) -> dict[str, float] | None:
-        """n deterministic episodes with the newest weights (None: stopped meanwhile)."""
+    def run_eval(
+        n: int, seed: int, video: Path | None = None, averaged_too: bool = False
+    ) -> tuple[dict[str, float] | None, dict[str, float] | None]:
+        """n deterministic episodes with the newest weights, and (``averaged_too``) the
+        same episodes by the averaged networks of those weights; (None, None): stopped
+        meanwhile."""
         nonlocal version
-        version = ch.board.pull(nets, version)
-        send(("eval_start", n))
-        progress = lambda done: send(("eval_episode", done))  # noqa: E731
-        metrics = evaluate(env, agent, n, seed, video, progress, ch.stop.is_set, t_cfg.video_size)
-        if metrics is not None:
+        version = pull_weights(ch.board, nets, agent, version)
+        send(("eval_start", n * (1 + averaged_too)))
+        results = []
+        for averaged in (False, True)[: 1 + averaged_too]:
+
+            def progress(done: int, before: int = n * averaged) -> None:
+                send(("eval_episode", before + done))
+
+            with averaged_policy(agent) if averaged else contextlib.nullcontext():
+                metrics = evaluate(
+                    env, agent, n, seed, None if averaged else video, progress,
+                    ch.stop.is_set, t_cfg.video_size,
+                )  # fmt: skip
+            if metrics is None:
+                return None, None
             metrics["eval/policy_version"] = float(version)
-        return metrics
+            results.append(metrics)
+        return results[0], (results[1] if averaged_too else None)
 
     obs = reset()
     while step < t_cfg.steps and not ch.stop.is_set():
@@ -152,7 +179,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
             time.sleep(WAIT_POLL_S)  # the learner is max_lag behind, or a paused phase
         if ch.stop.is_set():
             break
-        version = ch.board.pull(nets, version)
+        version = pull_weights(ch.board, nets, agent, version)
         t0 = time.perf_counter()
         if step < t_cfg.num_seed_steps:
             action, acted_by = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32), -1
@@ -186,21 +213,17 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
                 if t_cfg.video_every_evals and num_evals % t_cfg.video_every_evals == 0:
                     video = Path(spec.run_dir) / "videos" / f"eval_{step:07d}.mp4"
                 seed = EVAL_SEED_BASE + 1000 * num_evals
-                metrics = run_eval(t_cfg.num_eval_episodes, seed, video)
+                metrics, averaged = run_eval(
+                    t_cfg.num_eval_episodes, seed, video, t_cfg.eval_average_beside
+                )
                 if metrics is None:  # stopped during the evaluation
                     break
                 num_evals += 1
-                send(("eval", metrics))
-                if t_cfg.eval_average_beside:  # the same episodes, by the averaged policy
-                    with averaged_policy(agent):
-                        metrics = run_eval(t_cfg.num_eval_episodes, seed)
-                    if metrics is None:
-                        break
-                    send(("eval_average", metrics))
+                send(("eval", metrics, averaged))
             if release_eval_due(t_cfg, step, release_evals):
                 release_evals = step // t_cfg.release_eval_every
                 seed = RELEASE_EVAL_SEED_BASE + 1000 * release_evals
-                metrics = run_eval(t_cfg.release_eval_episodes, seed)
+                metrics, _ = run_eval(t_cfg.release_eval_episodes, seed)
                 if metrics is None:
                     break
                 send(("eval_release", metrics, release_evals))

@@ -192,8 +192,7 @@ class AsyncTrainer(Trainer):
                 self._end_episode(self._ep_return, self._ep_len, bool(success))
                 self._episode_ended = True
                 t_cfg = self.cfg.train
-                evals = int(c.episode % t_cfg.eval_every == 0)
-                self._evals_owed = evals * (1 + int(t_cfg.eval_average_beside)) + int(
+                self._evals_owed = int(c.episode % t_cfg.eval_every == 0) + int(
                     release_eval_due(t_cfg, c.step, c.release_evals)
                 )
         elif kind == "reset":
@@ -205,17 +204,15 @@ class AsyncTrainer(Trainer):
             if self._eval_bar is None:
                 self._eval_bar = self.logger.sub_bar(self._eval_total, "eval", "ep")
             self._eval_bar.update(msg[1] - self._eval_bar.n)
-        elif kind in ("eval", "eval_release", "eval_average"):
+        elif kind in ("eval", "eval_release"):
             if self._eval_bar is not None:
                 self._eval_bar.close()
                 self._eval_bar = None
             self._actor_evaluating = False
             self._evals_owed = max(0, self._evals_owed - 1)
             if kind == "eval":
-                self._record_eval(msg[1])
+                self._record_eval(msg[1], msg[2])
                 self._target_hit = self.reached_target()
-            elif kind == "eval_average":
-                self._record_average_eval(msg[1])
             else:
                 self._record_release_eval(msg[1], msg[2])
         elif kind == "done":
