@@ -81,6 +81,8 @@ def main() -> None:
                 "max_ms": round(max(ms), 1),
                 "updates_per_s": round(1000 / np.median(ms), 2),
             }
+            if dev.type == "cuda":  # peak over the settings timed so far
+                row["gpu_peak_gib"] = round(torch.cuda.max_memory_allocated() / 2**30, 2)
             rows.append(row)
             print(row, flush=True)
     write_dict_rows(OUT / f"{args.out}.csv", rows)
@@ -93,6 +95,11 @@ def main() -> None:
         f"{args.threads} threads, {2 * ((args.repeats + 1) // 2)} timed updates per setting "
         "after 3 warm-up, settings interleaved.",
         "",
+        *(
+            [f"GPU: {torch.cuda.get_device_name()}, peak memory in the CSV.", ""]
+            if dev.type == "cuda"
+            else []
+        ),
         "| preset | path | encoder block | median ms | min | max | updates/s |",
         "|---|---|---|---|---|---|---|",
     ]

@@ -542,6 +542,9 @@ class Trainer:
             self._acc["time/steps_per_sec"].append((step - s) / max(now - t, 1e-9))
             self._acc["time/updates_per_step"].append((updates - u) / (step - s))
         self._tick = (now, step, updates)
+        if torch.cuda.is_available() and torch.cuda.max_memory_allocated() > 0:
+            # the learner's peak GPU memory so far (the paper preset's footprint)
+            self._acc["time/gpu_peak_gib"].append(torch.cuda.max_memory_allocated() / 2**30)
         if self._acc:
             self.logger.log(
                 {k: float(np.mean(v)) for k, v in self._acc.items()}, self.counters.step
