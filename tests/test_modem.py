@@ -249,3 +249,33 @@ def test_modem_learns_the_fake_tasks_reward(tmp_path, fake_demos):
     # probability that a goal step outranks a non-goal step (AUC)
     auc = (r_hat[goal][:, None] > r_hat[~goal][None, :]).float().mean()
     assert float(auc) > 0.9
+
+
+def test_an_async_actors_plans_follow_its_own_env_step(monkeypatch):
+    """The planning horizon and std floor follow the acting step: in sync mode the
+    model's env_step (the step of its last update) is that step; an async actor's model
+    holds the learner's, behind by the policy lag, so the actor's own step is used."""
+    import latentnn.agent.modem as modem_module
+    from latentnn.agent.tdmpc import planning_horizon, std_floor
+
+    cfg = modem_config()
+    agent = modem_agent(cfg)
+    seen = []
+
+    def fake_plan(model, z, mcfg, gamma, horizon, floor, prev, explore):
+        seen.append((horizon, floor))
+        return torch.zeros(7), None
+
+    monkeypatch.setattr(modem_module, "plan", fake_plan)
+    s = cfg.env.image_size
+    obs = np.zeros((6, s, s), np.uint8)
+    with torch.no_grad():
+        agent.model.updates.fill_(1)  # past the BC prior: it plans
+        agent.model.env_step.fill_(0)  # the learner's step at its last update
+    agent.act(obs)
+    agent.acting_step = late = cfg.modem.horizon_ramp_steps  # the actor's step
+    agent.act(obs)
+    first, second = seen
+    assert first == (planning_horizon(cfg.modem, 0), std_floor(cfg.modem, 0))
+    assert second == (planning_horizon(cfg.modem, late), std_floor(cfg.modem, late))
+    assert second != first

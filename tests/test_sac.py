@@ -242,7 +242,7 @@ def test_the_actor_process_acts_with_the_averaged_pair_it_pulls(rng):
     board = WeightBoard(learner.acting_modules(), mp.get_context("spawn"))
     board.publish(learner.acting_modules(), learner.num_updates)
     nets = actor.acting_modules()
-    assert pull_weights(board, nets, actor, -1) == learner.num_updates == actor.num_updates
+    assert pull_weights(board, nets, actor, -1, 10) == learner.num_updates == actor.num_updates
     obs = buf.frames[0]
     acts = {}  # (averaged, online) deterministic action of each side
     for name, agent in (("learner", learner), ("actor", actor)):

@@ -72,6 +72,10 @@ class ModemAgent:
         self.bc_done = 0
         self.num_updates = 0
         self._prev_mean: torch.Tensor | None = None
+        # the env step the planning schedules (horizon, std floor) follow: None = the
+        # model's env_step, the step of its last update (sync mode: the acting step);
+        # an async actor sets its own step, ahead of the learner's by the policy lag
+        self.acting_step: int | None = None
 
     #: the loop samples sequences of this many steps for ``update``
     @property
@@ -117,7 +121,7 @@ class ModemAgent:
         if int(self.model.updates) == 0:  # BC prior: phases 1-2
             a = self.model.policy(z, 0.0 if deterministic else self.cfg.min_std)[0]
         else:
-            step = int(self.model.env_step)
+            step = int(self.model.env_step) if self.acting_step is None else self.acting_step
             a, self._prev_mean = plan(
                 self.model,
                 z,

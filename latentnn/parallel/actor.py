@@ -69,13 +69,16 @@ class Channels:
     board: object  # WeightBoard
 
 
-def pull_weights(board, nets: dict, agent, have: int) -> int:
+def pull_weights(board, nets: dict, agent, have: int, step: int) -> int:
     """The newest weights from ``board`` into the actor's networks (``WeightBoard.pull``);
     the agent's update count follows the version it now holds, as the learner's agent's
     did when it published them (an averaged eval policy acts only once there has been an
-    update)."""
+    update), and a planner's schedules follow the actor's env ``step`` (modem), not the
+    learner's, which is behind by the policy lag."""
     version = board.pull(nets, have)
     agent.num_updates = max(version, 0)
+    if hasattr(agent, "acting_step"):
+        agent.acting_step = step
     return version
 
 
@@ -137,8 +140,8 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     nets = agent.acting_modules()
     torch.manual_seed(t_cfg.seed * 1_000_003 + spec.start_step)
     rng = np.random.default_rng([t_cfg.seed, spec.start_step])
-    version = pull_weights(ch.board, nets, agent, -1)
     step, episode, num_evals = spec.start_step, spec.start_episode, spec.start_num_evals
+    version = pull_weights(ch.board, nets, agent, -1, step)
     release_evals = spec.start_release_evals
 
     def reset() -> np.ndarray:
@@ -154,7 +157,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
         same episodes by the averaged networks of those weights; (None, None): stopped
         meanwhile."""
         nonlocal version
-        version = pull_weights(ch.board, nets, agent, version)
+        version = pull_weights(ch.board, nets, agent, version, step)
         send(("eval_start", n * (1 + averaged_too)))
         results = []
         for averaged in (False, True)[: 1 + averaged_too]:
@@ -179,7 +182,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
             time.sleep(WAIT_POLL_S)  # the learner is max_lag behind, or a paused phase
         if ch.stop.is_set():
             break
-        version = pull_weights(ch.board, nets, agent, version)
+        version = pull_weights(ch.board, nets, agent, version, step)
         t0 = time.perf_counter()
         if step < t_cfg.num_seed_steps:
             action, acted_by = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32), -1
