@@ -493,7 +493,10 @@ class TrainConfig:
     max_lag: int = 100
     """async: the actor waits while the learner is more than this many updates behind
     updates_per_step x env steps (0 = never wait). Steps acted during a latent-model
-    phase are not owed updates (the actor keeps acting; the paper's robot stopped)."""
+    phase are not owed updates (the actor keeps acting; the paper's robot stopped).
+    modem: its actor starts planning once the model has an update, so with 0 it plans
+    during MoDem's burst of updates at ``modem.seed_steps`` with a model only a few
+    updates old; with max_lag > 0 it waits for all but max_lag of them."""
     eval_lead: int = 400
     """async: while the actor evaluates, the learner may run this many updates ahead of
     updates_per_step x env steps (its core idles otherwise); the actor's next steps
