@@ -1,0 +1,99 @@
+"""Can a plain conv autoencoder learn the PointMaze ball? A control for the latent probes.
+
+latentnn's VAE and ADM do not draw the ball of the distance table's pictures (3 x 72 x 72,
+the ball ~26 of 5,184 pixels) within the budgets tried (``latent_levers.py``). This trains
+the simplest model that could: a deterministic autoencoder (3 stride-2 convs, an MLP, a
+``--zdim`` code; mirrored decoder with nearest upsampling; sum-of-squares loss, Adam), no
+KL and no dynamics, on the same data (``latent_levers.load_data``), and every ``--every``
+updates prints the decoder's error on the ball's pixels (``ball``; drawing no ball scores
+~0.045), elsewhere (``bg``), and the spread of the codes over 128 probe frames (``zstd``).
+If this model does not learn the ball either, the obstacle is the optimisation of a small
+object's reconstruction, not latentnn's model or recipe.
+
+    nice .venv/bin/python benchmarks/ae_ball_probe.py --zdim 8 --lr 1e-3 --act elu
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).parent))
+from latent_levers import load_data  # noqa: E402
+
+ACTIVATIONS = {"relu": nn.ReLU, "elu": nn.ELU}
+
+
+def autoencoder(zdim: int, act: type[nn.Module], size: int) -> tuple[nn.Module, nn.Module]:
+    side = size // 8
+
+    def up(c_out: int, last: bool = False) -> list[nn.Module]:
+        return [nn.Upsample(scale_factor=2), nn.Conv2d(32, c_out, 3, padding=1)] + (
+            [] if last else [act()]
+        )
+
+    enc = nn.Sequential(
+        nn.Conv2d(3, 32, 3, 2), act(), nn.Conv2d(32, 32, 3, 2), act(),
+        nn.Conv2d(32, 32, 3, 2), act(), nn.Flatten(), nn.LazyLinear(256), act(),
+        nn.Linear(256, zdim),
+    )  # fmt: skip
+    dec = nn.Sequential(
+        nn.Linear(zdim, 256), act(), nn.Linear(256, 32 * side * side), act(),
+        nn.Unflatten(1, (32, side, side)), *up(32), *up(32), *up(3, last=True),
+    )  # fmt: skip
+    return enc, dec
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--zdim", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--act", choices=tuple(ACTIVATIONS), default="elu")
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--updates", type=int, default=3000)
+    p.add_argument("--every", type=int, default=250)
+    p.add_argument("--image-size", type=int, default=72)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--num-random", type=int, default=20_000)
+    p.add_argument("--num-pairs", type=int, default=300)
+    p.add_argument("--data-dir", type=Path, default=Path("/tmp/latentnn_levers"))
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    buf, _, _, pair_obs = load_data(args)
+    frames = buf.gather(np.flatnonzero(buf.valid)).obs  # uint8 [N, 3, S, S]
+    median = (frames[:512].float() / 255).median(0).values
+    probe = pair_obs.flatten(0, 1)[:128].float() / 255
+    ball = ((probe - median).abs().sum(1, keepdim=True) > 0.1).expand_as(probe)
+    enc, dec = autoencoder(args.zdim, ACTIVATIONS[args.act], args.image_size)
+    enc(probe[:2])  # shape the lazy layer
+    opt = torch.optim.Adam([*enc.parameters(), *dec.parameters()], lr=args.lr)
+    rng = np.random.default_rng(args.seed)
+    print(f"{len(frames)} frames; zdim {args.zdim} lr {args.lr} act {args.act}", flush=True)
+    start = time.perf_counter()
+    for u in range(1, args.updates + 1):
+        x = frames[rng.integers(0, len(frames), args.batch)].float() / 255
+        loss = (dec(enc(x)) - x).pow(2).sum((1, 2, 3)).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if u % args.every == 0:
+            with torch.no_grad():
+                z = enc(probe)
+                err = (dec(z) - probe).pow(2)
+            print(
+                f"updates {u} loss {loss.item():.2f} ball {err[ball].mean():.4f} "
+                f"bg {err[~ball].mean():.5f} zstd {z.std(0).mean():.4f} "
+                f"seconds {time.perf_counter() - start:.0f}",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
