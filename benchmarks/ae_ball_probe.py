@@ -30,7 +30,30 @@ from latent_levers import load_data  # noqa: E402
 ACTIVATIONS = {"relu": nn.ReLU, "elu": nn.ELU}
 
 
-def autoencoder(zdim: int, act: type[nn.Module], size: int) -> tuple[nn.Module, nn.Module]:
+class Broadcast(nn.Module):
+    """Spatial-broadcast decoder: the code tiled over the image with x, y coordinate
+    channels, then stride-1 convs (rendering an object at a coded position is local)."""
+
+    def __init__(self, zdim: int, act: type[nn.Module], size: int) -> None:
+        super().__init__()
+        self.size = size
+        lin = torch.linspace(-1, 1, size)
+        self.register_buffer("coords", torch.stack(torch.meshgrid(lin, lin, indexing="ij")))
+        self.convs = nn.Sequential(
+            nn.Conv2d(zdim + 2, 32, 3, padding=1), act(), nn.Conv2d(32, 32, 3, padding=1),
+            act(), nn.Conv2d(32, 32, 3, padding=1), act(), nn.Conv2d(32, 3, 3, padding=1),
+        )  # fmt: skip
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        tiled = z[:, :, None, None].expand(-1, -1, self.size, self.size)
+        return self.convs(torch.cat([tiled, self.coords.expand(len(z), -1, -1, -1)], 1))
+
+
+def autoencoder(
+    zdim: int, act: type[nn.Module], size: int, znorm: bool = False, broadcast: bool = False
+) -> tuple[nn.Module, nn.Module]:
+    """``znorm``: the code batch-normalised (no affine), so its spread cannot vanish;
+    ``broadcast``: the spatial-broadcast decoder."""
     side = size // 8
 
     def up(c_out: int, last: bool = False) -> list[nn.Module]:
@@ -41,8 +64,10 @@ def autoencoder(zdim: int, act: type[nn.Module], size: int) -> tuple[nn.Module, 
     enc = nn.Sequential(
         nn.Conv2d(3, 32, 3, 2), act(), nn.Conv2d(32, 32, 3, 2), act(),
         nn.Conv2d(32, 32, 3, 2), act(), nn.Flatten(), nn.LazyLinear(256), act(),
-        nn.Linear(256, zdim),
+        nn.Linear(256, zdim), *([nn.BatchNorm1d(zdim, affine=False)] if znorm else []),
     )  # fmt: skip
+    if broadcast:
+        return enc, Broadcast(zdim, act, size)
     dec = nn.Sequential(
         nn.Linear(zdim, 256), act(), nn.Linear(256, 32 * side * side), act(),
         nn.Unflatten(1, (32, side, side)), *up(32), *up(32), *up(3, last=True),
@@ -55,6 +80,8 @@ def main() -> None:
     p.add_argument("--zdim", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--act", choices=tuple(ACTIVATIONS), default="elu")
+    p.add_argument("--znorm", action="store_true", help="batch-normalise the code")
+    p.add_argument("--broadcast", action="store_true", help="spatial-broadcast decoder")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--updates", type=int, default=3000)
     p.add_argument("--every", type=int, default=250)
@@ -71,11 +98,13 @@ def main() -> None:
     median = (frames[:512].float() / 255).median(0).values
     probe = pair_obs.flatten(0, 1)[:128].float() / 255
     ball = ((probe - median).abs().sum(1, keepdim=True) > 0.1).expand_as(probe)
-    enc, dec = autoencoder(args.zdim, ACTIVATIONS[args.act], args.image_size)
+    enc, dec = autoencoder(
+        args.zdim, ACTIVATIONS[args.act], args.image_size, args.znorm, args.broadcast
+    )
     enc(probe[:2])  # shape the lazy layer
     opt = torch.optim.Adam([*enc.parameters(), *dec.parameters()], lr=args.lr)
     rng = np.random.default_rng(args.seed)
-    print(f"{len(frames)} frames; zdim {args.zdim} lr {args.lr} act {args.act}", flush=True)
+    print(f"{len(frames)} frames; {vars(args)}", flush=True)
     start = time.perf_counter()
     for u in range(1, args.updates + 1):
         x = frames[rng.integers(0, len(frames), args.batch)].float() / 255
@@ -84,9 +113,11 @@ def main() -> None:
         loss.backward()
         opt.step()
         if u % args.every == 0:
+            enc.eval(), dec.eval()  # batch norm with its running statistics
             with torch.no_grad():
                 z = enc(probe)
                 err = (dec(z) - probe).pow(2)
+            enc.train(), dec.train()
             print(
                 f"updates {u} loss {loss.item():.2f} ball {err[ball].mean():.4f} "
                 f"bg {err[~ball].mean():.5f} zstd {z.std(0).mean():.4f} "
