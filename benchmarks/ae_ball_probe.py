@@ -113,11 +113,9 @@ def main() -> None:
         loss.backward()
         opt.step()
         if u % args.every == 0:
-            enc.eval(), dec.eval()  # batch norm with its running statistics
-            with torch.no_grad():
+            with torch.no_grad():  # batch norm (--znorm) with the 128 probe frames' statistics
                 z = enc(probe)
                 err = (dec(z) - probe).pow(2)
-            enc.train(), dec.train()
             print(
                 f"updates {u} loss {loss.item():.2f} ball {err[ball].mean():.4f} "
                 f"bg {err[~ball].mean():.5f} zstd {z.std(0).mean():.4f} "
