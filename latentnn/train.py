@@ -449,52 +449,37 @@ class Trainer:
         video = None
         if t_cfg.video_every_evals and c.num_evals % t_cfg.video_every_evals == 0:
             video = self.run_dir / "videos" / f"eval_{c.step:07d}.mp4"
-        seed = EVAL_SEED_BASE + 1000 * c.num_evals
-        bar = self.logger.sub_bar(t_cfg.num_eval_episodes, "eval", "ep")
-        try:
-            metrics = evaluate(
-                self.env,
-                self.agent,
-                t_cfg.num_eval_episodes,
-                seed,
-                video,
-                bar.update,
-                self._stop_requested,
-                t_cfg.video_size,
-            )
-        finally:
-            bar.close()
+        seed, n = EVAL_SEED_BASE + 1000 * c.num_evals, t_cfg.num_eval_episodes
+        metrics = self._play(n, seed, "eval", video)
         averaged = None
         if metrics is not None and t_cfg.eval_average_beside:
             # the same episodes by the averaged policy; both are recorded or neither, so
             # a resumed run's eval.csv and eval_average.csv stay paired row by row
-            n = t_cfg.num_eval_episodes
-            averaged = self._side_eval(n, seed, "averaged policy", averaged=True)
-            if averaged is None:
-                return
-        if metrics is None:  # abandoned on Ctrl-C / SIGTERM
-            return
+            averaged = self._play(n, seed, "eval (averaged policy)", averaged=True)
+        if metrics is None or (t_cfg.eval_average_beside and averaged is None):
+            return  # abandoned on Ctrl-C / SIGTERM
         self._record_eval(metrics, averaged)
 
     def _evaluate_release(self) -> None:
         """``train.release_eval_every``: the authors' protocol, beside the run's own eval."""
         c, t_cfg = self.counters, self.cfg.train
         seed = RELEASE_EVAL_SEED_BASE + 1000 * (c.step // t_cfg.release_eval_every)
-        metrics = self._side_eval(t_cfg.release_eval_episodes, seed, "release protocol")
+        metrics = self._play(t_cfg.release_eval_episodes, seed, "eval (release protocol)")
         if metrics is not None:
             self._record_release_eval(metrics, c.step // t_cfg.release_eval_every)
 
-    def _side_eval(
-        self, n: int, seed: int, label: str, averaged: bool = False
+    def _play(
+        self, n: int, seed: int, label: str, video: Path | None = None, averaged: bool = False
     ) -> dict[str, float] | None:
-        """``n`` episodes from ``seed`` beside the run's own evaluation (no video), with
-        the averaged networks if ``averaged``; None if abandoned."""
-        bar = self.logger.sub_bar(n, f"eval ({label})", "ep")
+        """``n`` evaluation episodes from ``seed`` under a progress bar, with the averaged
+        networks if ``averaged``; None if abandoned."""
+        bar = self.logger.sub_bar(n, label, "ep")
         try:
             with averaged_policy(self.agent) if averaged else contextlib.nullcontext():
                 return evaluate(
-                    self.env, self.agent, n, seed, None, bar.update, self._stop_requested
-                )
+                    self.env, self.agent, n, seed, video, bar.update, self._stop_requested,
+                    self.cfg.train.video_size,
+                )  # fmt: skip
         finally:
             bar.close()
 

@@ -408,7 +408,12 @@ def test_an_averaged_eval_abandoned_on_stop_records_neither(tmp_path, fake_demos
     trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
     trainer._evaluate()
     assert trainer.counters.num_evals == 1
-    monkeypatch.setattr(trainer, "_side_eval", lambda *a, **k: None)  # stopped meanwhile
+    play = trainer._play  # stopped during the averaged policy's episodes
+
+    def abandoned(*args, averaged: bool = False, **kwargs):
+        return None if averaged else play(*args, averaged=averaged, **kwargs)
+
+    monkeypatch.setattr(trainer, "_play", abandoned)
     trainer._evaluate()
     assert trainer.counters.num_evals == 1
     for ns in ("eval", "eval_average"):

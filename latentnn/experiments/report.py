@@ -174,7 +174,7 @@ def build_report(
                     "convergence": _reached(conv) if fin else "-",
                     "wall_clock_min": _pm([w / 60 for w in wall], 1) if wall else "-",
                     "wall_clock_estimated": any(r.elapsed_estimated for r in fin),
-                    "held": _held(lows) if fin else "-",
+                    "held": _held(lows),
                     "lowest_after_80": "/".join(f"{v:.2f}" for v in lows) or "-",
                 }
             )

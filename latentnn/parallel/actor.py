@@ -159,22 +159,24 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
         nonlocal version
         version = pull_weights(ch.board, nets, agent, version, step)
         send(("eval_start", n * (1 + averaged_too)))
-        results = []
-        for averaged in (False, True)[: 1 + averaged_too]:
 
-            def progress(done: int, before: int = n * averaged) -> None:
-                send(("eval_episode", before + done))
-
+        def play(averaged: bool) -> dict[str, float] | None:
+            before = n * averaged  # episodes already played in this evaluation
             with averaged_policy(agent) if averaged else contextlib.nullcontext():
                 metrics = evaluate(
-                    env, agent, n, seed, None if averaged else video, progress,
-                    ch.stop.is_set, t_cfg.video_size,
+                    env, agent, n, seed, None if averaged else video,
+                    lambda done: send(("eval_episode", before + done)), ch.stop.is_set,
+                    t_cfg.video_size,
                 )  # fmt: skip
-            if metrics is None:
-                return None, None
-            metrics["eval/policy_version"] = float(version)
-            results.append(metrics)
-        return results[0], (results[1] if averaged_too else None)
+            if metrics is not None:
+                metrics["eval/policy_version"] = float(version)
+            return metrics
+
+        metrics = play(False)
+        averaged = play(True) if metrics is not None and averaged_too else None
+        if metrics is None or (averaged_too and averaged is None):
+            return None, None
+        return metrics, averaged
 
     obs = reset()
     while step < t_cfg.steps and not ch.stop.is_set():
