@@ -175,6 +175,11 @@ class ModemConfig:
     reward_scale: float = 0.01
     """Rewards are multiplied by this in the world model (r_done 100 -> 1, MoDem's
     success-reward scale), so the MPPI temperature keeps its meaning."""
+    plan_used_actions: bool = True
+    """Model, plan and act only in the action dims the task uses (PointMaze and fake: the
+    first 2 of 7; the others are held at 0), as MoDem would on a task with that action
+    space. false = all 7 (this project's modem runs before 2026-12-16: the planner then
+    searched 5 dims the task ignores and the world model extrapolated over them)."""
     bc_updates: int = 0
     """Phase 1: behaviour-cloning updates of encoder + policy prior on the demos;
     0 = MoDem's 2 x (demo steps)."""

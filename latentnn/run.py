@@ -138,6 +138,16 @@ def build_model_stage(cfg: Config, demos, obs_shape, runtime: Runtime):
     return LatentStage(cfg, demos, obs_shape, runtime)
 
 
+def _used_action_dims(cfg: Config) -> int:
+    """The action dims the run's task uses (a simulated robot server: its sim task's)."""
+    from latentnn.envs import used_action_dims
+
+    task = cfg.env.task
+    if task == "robot" and cfg.robot.sim_task:
+        task = cfg.robot.sim_task
+    return used_action_dims(task)
+
+
 def make_agent(
     cfg: Config,
     obs_shape,
@@ -168,6 +178,7 @@ def make_agent(
             autocast_dtype=runtime.autocast_dtype,
             channels_last=runtime.channels_last,
             num_demo_steps=num_demo_steps,
+            used_action_dims=_used_action_dims(cfg),
         )
 
     cls, extra = SACAgent, {}

@@ -156,6 +156,31 @@ def test_planner_actions_are_in_bounds_and_follow_the_models_reward():
     assert float(a[0]) > 0.5 and np.mean(firsts) > 0.3
 
 
+@pytest.mark.parametrize("used", [True, False])
+def test_only_the_action_dims_the_task_uses_are_planned_and_modelled(used):
+    """The fake task (as PointMaze) moves on action dims 0-1 of 7: the planner, the
+    prior and exploration leave dims 2-6 at 0, and the model ignores them."""
+    from latentnn.agent.tdmpc import plan
+
+    agent = modem_agent(modem_config(**{"modem.plan_used_actions": used}))
+    model = agent.model
+    assert model.action_mask.tolist() == ([1.0] * 2 + [0.0] * 5 if used else [1.0] * 7)
+    z = torch.randn(4, agent.cfg.latent_dim)
+    a, _ = plan(model, z[:1], agent.cfg, 0.99, 2, 0.05, None, explore=True)
+    prior = model.policy(z, std=0.3)
+    if used:
+        assert torch.count_nonzero(a[2:]) == 0 and torch.count_nonzero(prior[:, 2:]) == 0
+        assert torch.count_nonzero(a[:2]) == 2
+    else:
+        assert torch.count_nonzero(a[2:]) == 5
+    other = torch.zeros(4, 7)
+    other[:, 2:] = torch.rand(4, 5) * 2 - 1
+    z_next, r = model.next(z, torch.zeros(4, 7))
+    z_other, r_other = model.next(z, other)
+    assert torch.equal(z_next, z_other) == used
+    assert "action_mask" not in model.state_dict()  # checkpoints keep their keys
+
+
 def test_behaviour_cloning_fits_the_demo_actions():
     cfg = modem_config(**{"modem.batch_size": 32})
     buf = fake_buffer(cfg, num_steps=20)
@@ -230,12 +255,13 @@ def test_modem_trains_changes_its_model_and_resumes(tmp_path, fake_demos, mode):
 
 
 def test_modem_learns_the_fake_tasks_reward(tmp_path, fake_demos):
-    """After 300 steps on the fake env, the world model's reward head ranks the goal
-    steps of the demos above their other steps (the planner ranks plans by it)."""
+    """After 500 steps on the fake env, the world model's reward head ranks the goal
+    steps of the demos above their other steps (the planner ranks plans by it). Measured
+    over seeds 0-3: AUC 0.95-1.0 at 500 steps; at 300 it was 0.28-1.0."""
     from latentnn.augment import center_crop
     from latentnn.run import build_trainer
 
-    cfg = modem_config(**{"train.steps": 300})
+    cfg = modem_config(**{"train.steps": 500})
     trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
     trainer.run()
     agent, buf = trainer.agent, trainer.buffer

@@ -51,12 +51,14 @@ class ModemAgent:
         autocast_dtype: torch.dtype | None = None,
         channels_last: bool = False,
         num_demo_steps: int = 0,
+        used_action_dims: int | None = None,
     ) -> None:
         self.cfg, self.gamma, self.crop_size, self.device = cfg, gamma, crop_size, device
         self.autocast_dtype = autocast_dtype
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         crop_shape = (obs_shape[0], crop_size, crop_size)
-        self.model = WorldModel(crop_shape, action_dim, strides, cfg).to(device)
+        used = used_action_dims if cfg.plan_used_actions else None
+        self.model = WorldModel(crop_shape, action_dim, strides, cfg, used).to(device)
         self.model.encoder.to(memory_format=self.memory_format)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
         fused = device.type in ("cpu", "cuda")
@@ -137,7 +139,7 @@ class ModemAgent:
     # ---- phase 1: behaviour cloning ---------------------------------------------
     def bc_update(self, obs_u8: torch.Tensor, action: torch.Tensor) -> dict[str, float]:
         z = self._encode(self.model, self._crop(obs_u8))
-        loss = F.mse_loss(self.model.policy(z), action)
+        loss = F.mse_loss(self.model.policy(z), action * self.model.action_mask)
         self.bc_optim.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.bc_optim.param_groups[0]["params"], self.cfg.grad_clip)

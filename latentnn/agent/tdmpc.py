@@ -51,7 +51,10 @@ class WorldModel(nn.Module):
         action_dim: int,
         strides: tuple[int, ...],
         cfg: ModemConfig,
+        used_action_dims: int | None = None,
     ) -> None:
+        """``used_action_dims``: only the first this many action dims are modelled, planned
+        and acted (the rest are 0 everywhere); None = all."""
         super().__init__()
         z, a, hid = cfg.latent_dim, action_dim, cfg.mlp_dim
         # our RL encoder's conv stack; z = Linear + LayerNorm (TD-MPC: Linear alone)
@@ -69,18 +72,22 @@ class WorldModel(nn.Module):
         # travel with the weights to an async actor: updates done, env step of the last
         self.register_buffer("updates", torch.zeros((), dtype=torch.int64))
         self.register_buffer("env_step", torch.zeros((), dtype=torch.int64))
+        mask = torch.zeros(a)
+        mask[: a if used_action_dims is None else used_action_dims] = 1.0
+        # not in the state dict: it follows from the task and the config, as the shapes do
+        self.register_buffer("action_mask", mask, persistent=False)
 
     def next(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(z', r) for batched z [N, Z] and a [N, A]; r is [N]."""
-        x = torch.cat([z, a], dim=-1)
+        x = torch.cat([z, a * self.action_mask], dim=-1)
         return self.dynamics(x), self.reward(x).squeeze(-1)
 
     def q(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.cat([z, a], dim=-1)
+        x = torch.cat([z, a * self.action_mask], dim=-1)
         return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
 
     def policy(self, z: torch.Tensor, std: float = 0.0) -> torch.Tensor:
-        return noisy(torch.tanh(self.pi(z)), std)
+        return noisy(torch.tanh(self.pi(z)), std) * self.action_mask
 
 
 def planning_horizon(cfg: ModemConfig, env_step: int) -> int:
@@ -142,7 +149,7 @@ def plan(
     z = z0.expand(cfg.num_samples + n_pi, -1)
     for _ in range(cfg.iterations):
         noise = torch.randn(horizon, cfg.num_samples, a_dim, device=dev)
-        sampled = (mean[:, None] + std[:, None] * noise).clamp(-1.0, 1.0)
+        sampled = (mean[:, None] + std[:, None] * noise).clamp(-1.0, 1.0) * model.action_mask
         actions = torch.cat([sampled, pi_actions], dim=1)
         value = rollout_value(model, z, actions, gamma, cfg.min_std).nan_to_num(0.0)
         elite_value, elite_idx = torch.topk(value, cfg.num_elites)
@@ -157,4 +164,4 @@ def plan(
     action = elites[0, pick]
     if explore:
         action = action + std[0] * torch.randn(a_dim, device=dev)
-    return action.clamp(-1.0, 1.0), mean
+    return action.clamp(-1.0, 1.0) * model.action_mask, mean

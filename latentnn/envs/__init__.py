@@ -35,6 +35,13 @@ def default_max_steps(task: str) -> int:
     return _lookup(task)[2]
 
 
+def used_action_dims(task: str) -> int:
+    """How many leading action dims task ``task`` uses (``PixelTaskEnv.used_action_dims``;
+    imports the task's module)."""
+    module_name, cls_name, _ = _lookup(task)
+    return int(getattr(importlib.import_module(module_name), cls_name).used_action_dims)
+
+
 def _lookup(task: str) -> tuple[str, str, int]:
     if task not in TASKS:
         raise LatentnnError(f"unknown task {task!r}: choose one of {', '.join(TASKS)}")
@@ -76,4 +83,4 @@ def make_env(
     return env
 
 
-__all__ = ["TASKS", "PixelTaskEnv", "default_max_steps", "make_env"]
+__all__ = ["TASKS", "PixelTaskEnv", "default_max_steps", "make_env", "used_action_dims"]

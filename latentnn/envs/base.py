@@ -60,6 +60,9 @@ class PixelTaskEnv(gym.Env):
     camera_names: tuple[str, str] = ("camera0", "camera1")
     #: task name used by ``make_env``; subclasses override
     task: str = "base"
+    #: how many of the ACTION_DIM action dims (the first ones) move anything; the rest
+    #: are ignored by the task (a planner need not search them: ``modem.plan_used_actions``)
+    used_action_dims: int = ACTION_DIM
     #: fixed-length episodes (``env.fixed_length``): success does not terminate; the
     #: episode runs ``max_steps`` steps, gets ``r_done`` on every step in the goal, and
     #: ``info["episode_success"]`` says whether any step was

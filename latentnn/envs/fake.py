@@ -21,6 +21,7 @@ GOAL_RADIUS = 0.2
 class FakeImageEnv(PixelTaskEnv):
     camera_names = ("top", "local")
     task = "fake"
+    used_action_dims = 2
 
     def __init__(
         self,

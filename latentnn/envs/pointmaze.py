@@ -312,6 +312,7 @@ class PointMazeEnv(PixelTaskEnv):
 
     camera_names = ("top", "follow")
     task = "pointmaze"
+    used_action_dims = 2
     #: the maze for error messages
     maze_name = "U-maze"
     #: gymnasium-robotics map (1 = wall), start and goal cells (row, col)
