@@ -215,6 +215,10 @@ class DreamerConfig:
     """Channels of the first encoder conv (doubling per layer; the decoder mirrors it)."""
     seq_len: int = 50
     """Steps per training sequence."""
+    act_used_actions: bool = True
+    """The world model and the actor see and choose only the action dims the task uses
+    (PointMaze and fake: the first 2 of 7; the others are acted as 0). false = all 7
+    (this project's dreamerv2 runs before 2026-12-16)."""
     batch_size: int = 16
     """Sequences per update (sets replay.batch_size for this method)."""
     train_every: int = 5

@@ -163,7 +163,10 @@ def make_agent(
     if cfg.train.method == "dreamerv2":
         from latentnn.agent.dreamer import DreamerAgent
 
-        return DreamerAgent(cfg.dreamer, obs_shape, action_dim, cfg.agent.gamma, runtime.device)
+        used = _used_action_dims(cfg) if cfg.dreamer.act_used_actions else None
+        return DreamerAgent(
+            cfg.dreamer, obs_shape, action_dim, cfg.agent.gamma, runtime.device, used
+        )
     if cfg.train.method == "modem":
         from latentnn.agent.modem import ModemAgent
 

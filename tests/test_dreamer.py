@@ -102,6 +102,27 @@ def test_acting_filters_within_an_episode_and_resets():
     assert torch.equal(agent._state[0], h0)
 
 
+@pytest.mark.parametrize("used", [True, False])
+def test_only_the_action_dims_the_task_uses_are_acted_and_modelled(used):
+    """The fake task moves on action dims 0-1 of 7: with ``dreamer.act_used_actions`` the
+    actor chooses those two (the rest are acted as 0) and the model takes only them."""
+    from latentnn.run import make_agent
+    from latentnn.runtime import make_runtime
+
+    cfg = dreamer_config(**{"dreamer.act_used_actions": used})
+    torch.manual_seed(0)
+    agent = make_agent(cfg, (6, 32, 32), 7, make_runtime(cfg.train))
+    obs = np.random.default_rng(0).integers(0, 256, (6, 32, 32), dtype=np.uint8)
+    agent.begin_episode()
+    a = agent.act(obs)
+    assert a.shape == (7,)
+    assert np.count_nonzero(a[2:]) == (0 if used else 5) and np.count_nonzero(a[:2]) == 2
+    assert agent.actor.net[-1].out_features == 2 * (2 if used else 7)
+    # training batches keep 7-dim actions; the update takes what the model uses
+    history = [agent.update(fake_sequences(cfg, 4, cfg.dreamer.seq_len), 0) for _ in range(2)]
+    assert all(np.isfinite(m["dreamer/image_loss"]) for m in history)
+
+
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_dreamer_trains_and_resumes(tmp_path, fake_demos, mode):
     run = tmp_path / "run"

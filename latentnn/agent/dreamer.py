@@ -84,11 +84,15 @@ class DreamerAgent:
         action_dim: int,
         gamma: float,
         device: torch.device,
+        used_action_dims: int | None = None,
     ) -> None:
+        """``used_action_dims``: the world model and the actor see and choose only the
+        first this many of the ``action_dim`` dims (the others are acted as 0); None = all."""
         self.cfg, self.gamma, self.device, self.action_dim = cfg, gamma, device, action_dim
-        self.model = WorldModel(obs_shape, action_dim, cfg).to(device)
+        self.used = action_dim if used_action_dims is None else used_action_dims
+        self.model = WorldModel(obs_shape, self.used, cfg).to(device)
         f = self.model.rssm.feat_dim
-        self.actor = Actor(f, action_dim, cfg.mlp_dim).to(device)
+        self.actor = Actor(f, self.used, cfg.mlp_dim).to(device)
         self.critic = elu_mlp(f, cfg.mlp_dim, 1, MLP_LAYERS).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
 
@@ -125,13 +129,13 @@ class DreamerAgent:
         """Filter the observation into the model state, then act from its features."""
         if self._state is None:
             h, z = self.model.rssm.initial(1, self.device)
-            self._state = (h, z, torch.zeros(1, self.action_dim, device=self.device))
+            self._state = (h, z, torch.zeros(1, self.used, device=self.device))
         h, z, a_prev = self._state
         embed = self.model.encoder(torch.as_tensor(obs, device=self.device)[None])
         h, z, _, _ = self.model.rssm.obs_step(h, z, a_prev, embed)
         a, _ = self.actor(torch.cat([h, z], -1), deterministic)
         self._state = (h, z, a)
-        return a[0].cpu().numpy().astype(np.float32)
+        return F.pad(a[0], (0, self.action_dim - self.used)).cpu().numpy().astype(np.float32)
 
     # ---- learning -----------------------------------------------------------
     def update(self, batch: SeqBatch, step: int) -> dict[str, float]:
@@ -152,7 +156,8 @@ class DreamerAgent:
         h, z = m.rssm.initial(b, frames.device)
         hs, zs, kl_prior, kl_post = [], [], [], []
         for t in range(steps + 1):
-            a = torch.zeros(b, self.action_dim, device=h.device) if t == 0 else batch.action[t - 1]
+            a = torch.zeros(b, self.used, device=h.device) if t == 0 else batch.action[t - 1]
+            a = a[..., : self.used]
             h, z, prior, post = m.rssm.obs_step(h, z, a, embed[t])
             hs.append(h)
             zs.append(z)
