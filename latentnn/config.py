@@ -175,6 +175,10 @@ class ModemConfig:
     reward_scale: float = 0.01
     """Rewards are multiplied by this in the world model (r_done 100 -> 1, MoDem's
     success-reward scale), so the MPPI temperature keeps its meaning."""
+    frame_stack: int = 2
+    """Frames the encoder sees, newest last (MoDem's 2: 12 channels for our two cameras;
+    a single frame shows no velocity). 1 = the current frame only (this project's modem
+    runs before 2026-12-16)."""
     plan_used_actions: bool = True
     """Model, plan and act only in the action dims the task uses (PointMaze and fake: the
     first 2 of 7; the others are held at 0), as MoDem would on a task with that action
@@ -868,6 +872,8 @@ def validate(cfg: Config) -> None:
                 f"modem needs 1 <= num_elites <= num_samples, horizon >= 1, iterations >= 1; "
                 f"got {m.num_elites}, {m.num_samples}, {m.horizon}, {m.iterations}"
             )
+        if m.frame_stack < 1:
+            raise LatentnnError(f"modem.frame_stack must be >= 1, got {m.frame_stack}")
     if cfg.agent.encoder_chunk < 0:
         raise LatentnnError(f"agent.encoder_chunk must be >= 0, got {cfg.agent.encoder_chunk}")
     if cfg.train.mode not in ("sync", "async"):

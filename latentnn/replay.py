@@ -54,7 +54,8 @@ class Batch:
 class SeqBatch:
     """A batch of sequences of ``H`` steps (world-model methods).
 
-    obs:        uint8   [H + 1, B, 6, H, W]  o_t ... o_{t+H}
+    obs:        uint8   [H + 1, B, 6 * F, H, W]  o_t ... o_{t+H}, each stacked with its
+                F - 1 frames before (``gather_sequences``'s ``frames``; F = 1: none)
     action:     float32 [H, B, 7]
     reward:     float32 [H, B]
     terminated: float32 [H, B]  1 where o_{t+k+1} is a goal state (no bootstrap)
@@ -277,13 +278,44 @@ class ReplayBuffer:
         )
 
     def sample_steps(
-        self, batch_size: int, demo_fraction: float, rng: np.random.Generator
+        self, batch_size: int, demo_fraction: float, rng: np.random.Generator, frames: int = 1
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(uint8 [B, 6, H, W] observations, float32 [B, 7] actions) of a batch ``sample``
-        would draw, without their next frames."""
+        """(uint8 [B, 6 * frames, H, W] observations, float32 [B, 7] actions) of a batch
+        ``sample`` would draw, without their next frames; ``frames`` > 1: each observation
+        with the frames before it (``stacked_index``)."""
         slots = self.sample_slots(batch_size, demo_fraction, rng)
-        obs = torch.from_numpy(self.frames[slots]).to(self.device)
+        obs = torch.from_numpy(self.stacked_obs(slots, frames)).to(self.device)
         return obs, torch.from_numpy(self.actions[slots]).to(self.device)
+
+    def stacked_obs(self, slots: np.ndarray, frames: int = 1) -> np.ndarray:
+        """uint8 [B, 6 * frames, H, W]: each slot's frame with the ``frames - 1`` before it
+        in its episode, oldest first (``stacked_index``)."""
+        return self._stacked_frames(self.stacked_index(slots[None], frames), frames)[0]
+
+    def previous_slots(self, slots: np.ndarray) -> np.ndarray:
+        """The frame before each slot in its episode; the slot itself at an episode's first
+        frame (whose predecessor, if any, is another episode's last frame: no transition)."""
+        prev = self._next_slot(slots, -1)
+        first = ((slots == 0) & (self.num_demo_slots > 0)) | ~self.valid[np.maximum(prev, 0)]
+        return np.where(first, slots, prev)
+
+    def stacked_index(self, idx: np.ndarray, frames: int) -> np.ndarray:
+        """Slot rows ``idx`` [T, B] (consecutive frames of B sequences) extended by the
+        ``frames - 1`` frames before the first row: [frames - 1 + T, B]. At an episode's
+        start the first frame repeats (as a frame stack starts)."""
+        if frames == 1:
+            return idx
+        before = [idx[0]]
+        for _ in range(frames - 1):
+            before.insert(0, self.previous_slots(before[0]))
+        return np.concatenate([np.stack(before[:-1]).reshape(-1, idx.shape[1]), idx])
+
+    def _stacked_frames(self, ext: np.ndarray, frames: int) -> np.ndarray:
+        """uint8 [T, B, 6 * frames, H, W] from ``stacked_index`` rows: row t stacks frames
+        t .. t + frames - 1 of ``ext`` along the channels, oldest first."""
+        f = self.frames[ext]
+        t = len(ext) - frames + 1
+        return np.concatenate([f[j : j + t] for j in range(frames)], axis=2)
 
     def gather_n_step(self, slots: np.ndarray, n: int, gamma: float) -> Batch:
         """Like ``gather``, with n-step returns: reward = sum_k gamma^k r_{t+k} over up to
@@ -313,10 +345,11 @@ class ReplayBuffer:
             disc.astype(np.float32),
         )
 
-    def gather_sequences(self, slots: np.ndarray, horizon: int) -> SeqBatch:
+    def gather_sequences(self, slots: np.ndarray, horizon: int, frames: int = 1) -> SeqBatch:
         """Sequences of ``horizon`` steps from ``slots`` (each a slot with a transition).
         Past an episode's last stored frame or a goal, steps are masked and their frames
-        repeat the last real one (demo and online segments never mix)."""
+        repeat the last real one (demo and online segments never mix). ``frames`` > 1:
+        each observation is stacked with the frames before it (``stacked_index``)."""
         h, b = horizon, len(slots)
         idx = np.empty((h + 1, b), dtype=np.int64)
         mask = np.zeros((h, b), dtype=np.float32)
@@ -335,7 +368,7 @@ class ReplayBuffer:
             return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
 
         return SeqBatch(
-            obs=put(self.frames[idx]),
+            obs=put(self._stacked_frames(self.stacked_index(idx, frames), frames)),
             action=put(self.actions[steps] * mask[..., None]),
             reward=put(self.rewards[steps] * mask),
             terminated=put(self.terminated[steps] * mask),

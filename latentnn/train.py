@@ -329,7 +329,9 @@ class Trainer:
                 slots = self.buffer.sample_sequence_slots(r.batch_size, frac, self.rng, horizon)
             else:
                 slots = self.buffer.sample_slots(r.batch_size, frac, self.rng)
-            batch = self.buffer.gather_sequences(slots, horizon)
+            batch = self.buffer.gather_sequences(
+                slots, horizon, getattr(self.agent, "frame_stack", 1)
+            )
         else:
             batch = self.buffer.sample(r.batch_size, frac, self.rng, r.n_step, self.cfg.agent.gamma)
         for k, v in self.agent.update(batch, step).items():
@@ -372,7 +374,9 @@ class Trainer:
                 bar.set_postfix(loss=f"{next(iter(metrics.values())):.3f}")
 
         metrics = self.agent.pretrain(
-            lambda n, rng: self.buffer.sample_steps(n, 1.0, rng),
+            lambda n, rng: self.buffer.sample_steps(
+                n, 1.0, rng, getattr(self.agent, "frame_stack", 1)
+            ),
             self.rng,
             progress,
             self._stop_requested,

@@ -53,10 +53,12 @@ def fake_buffer(cfg, num_steps: int = 200, num_demos: int = 3, seed: int = 0) ->
 
 
 def fake_sequences(cfg, batch_size: int, horizon: int, seed: int = 0):
-    """A SeqBatch of ``batch_size`` sequences of ``horizon`` steps from ``fake_buffer``."""
+    """A SeqBatch of ``batch_size`` sequences of ``horizon`` steps from ``fake_buffer``
+    (frames stacked as the config's method expects: ``modem.frame_stack``)."""
     buf = fake_buffer(cfg, num_steps=100)
     slots = buf.sample_slots(batch_size, 0.5, np.random.default_rng(seed))
-    return buf.gather_sequences(slots, horizon)
+    frames = cfg.modem.frame_stack if cfg.train.method == "modem" else 1
+    return buf.gather_sequences(slots, horizon, frames)
 
 
 def train_args(demos, run_dir, *extra: str, method: str = "rad+is+vc") -> list[str]:

@@ -69,6 +69,32 @@ def test_sequences_stop_at_a_goal_and_at_an_episodes_last_frame():
     assert b.is_demo.tolist() == [True, False, False]
 
 
+def test_frames_stack_within_an_episode_and_repeat_its_first_frame():
+    """MoDem's frame stack: each observation with the frame before it, the first frame of
+    an episode (demo or online) repeated; the agent's acting stack matches."""
+    buf = tiny_buffer()
+    n = buf.num_demo_slots
+    # frames 1, 2 (demo), 10, 11 (online), 20 (the next episode: 14 before it is another's)
+    slots = np.array([0, 1, n, n + 1, n + 5])
+    stacked = buf.stacked_obs(slots, 2)[:, ::6, 0, 0]
+    assert stacked.tolist() == [[1, 1], [1, 2], [10, 10], [10, 11], [20, 20]]
+    assert buf.stacked_obs(slots, 3)[:, ::6, 0, 0].tolist()[3] == [10, 10, 11]
+    b = buf.gather_sequences(np.array([0, n + 2]), horizon=3, frames=2)
+    assert b.obs.shape == (4, 2, 12, 4, 4)
+    pairs = b.obs[:, :, ::6, 0, 0].permute(1, 0, 2).tolist()
+    assert pairs == [[[1, 1], [1, 2], [2, 3], [3, 4]], [[11, 12], [12, 13], [13, 14], [14, 14]]]
+    obs, _ = buf.sample_steps(8, 1.0, np.random.default_rng(0), frames=2)
+    assert obs.shape == (8, 12, 4, 4)
+
+    agent = modem_agent(modem_config())
+    frame = lambda v: np.full((6, 32, 32), v, dtype=np.uint8)  # noqa: E731
+    agent.begin_episode()
+    assert agent._stack(frame(5))[::6, 0, 0].tolist() == [5, 5]
+    assert agent._stack(frame(6))[::6, 0, 0].tolist() == [5, 6]
+    agent.begin_episode()
+    assert agent._stack(frame(9))[::6, 0, 0].tolist() == [9, 9]
+
+
 def test_sequence_starts_are_windows_inside_one_episode_or_an_episodes_first_slot():
     buf = tiny_buffer()
     n = buf.num_demo_slots
@@ -185,7 +211,8 @@ def test_behaviour_cloning_fits_the_demo_actions():
     cfg = modem_config(**{"modem.batch_size": 32})
     buf = fake_buffer(cfg, num_steps=20)
     agent = modem_agent(cfg, num_demo_steps=buf.num_demo_transitions)
-    obs, act = buf.sample_steps(64, 1.0, np.random.default_rng(1))
+    obs, act = buf.sample_steps(64, 1.0, np.random.default_rng(1), agent.frame_stack)
+    assert obs.shape[1] == 12  # two frames of two cameras (MoDem's frame stack)
 
     def mse() -> float:
         with torch.no_grad():
@@ -194,7 +221,9 @@ def test_behaviour_cloning_fits_the_demo_actions():
 
     before = mse()
     agent.bc_total = 150
-    agent.pretrain(lambda n, rng: buf.sample_steps(n, 1.0, rng), np.random.default_rng(0))
+    agent.pretrain(
+        lambda n, rng: buf.sample_steps(n, 1.0, rng, agent.frame_stack), np.random.default_rng(0)
+    )
     assert agent.pretrain_progress == (150, 150)
     assert mse() < 0.5 * before
     assert agent.num_updates == 0 and int(agent.model.updates) == 0  # still the BC prior
@@ -267,7 +296,8 @@ def test_modem_learns_the_fake_tasks_reward(tmp_path, fake_demos):
     agent, buf = trainer.agent, trainer.buffer
     slots = np.flatnonzero(buf.valid[: buf.num_demo_slots])
     with torch.no_grad():
-        obs = center_crop(torch.from_numpy(buf.frames[slots]), cfg.env.crop_size)
+        obs = torch.from_numpy(buf.stacked_obs(slots, agent.frame_stack))
+        obs = center_crop(obs, cfg.env.crop_size)
         z = agent._encode(agent.model, obs)
         _, r_hat = agent.model.next(z, torch.from_numpy(buf.actions[slots]))
     goal = buf.rewards[slots] > 0

@@ -10,8 +10,13 @@ the paper's model-based baseline).
    demos over-sampled, their share decaying linearly (``modem.demo_*``); actions come from
    MPPI planning with the world model (``tdmpc.plan``).
 
+The encoder sees the last ``modem.frame_stack`` frames (MoDem's 2; demo and replay
+frames are stacked the same way, ``ReplayBuffer.stacked_index``), and only the action dims
+the task uses are modelled and planned (``modem.plan_used_actions``).
+
 Departures from MoDem's release, each stated: no proprioceptive state input (our tasks
-are pixel-only), uniform instead of prioritised replay, our conv encoder with a
+are pixel-only), no action repeat (MoDem repeats each action twice), uniform instead of
+prioritised replay, our conv encoder with a
 LayerNorm on z, and random crops (our augmentation) instead of random shifts. While the
 world model has had no update (phase 2, or evaluation before it), acting uses the BC
 prior: planning with an untrained model would be noise.
@@ -19,6 +24,7 @@ prior: planning with an untrained model would be noise.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import copy
 from collections.abc import Callable
@@ -56,7 +62,8 @@ class ModemAgent:
         self.cfg, self.gamma, self.crop_size, self.device = cfg, gamma, crop_size, device
         self.autocast_dtype = autocast_dtype
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
-        crop_shape = (obs_shape[0], crop_size, crop_size)
+        self.frame_stack = cfg.frame_stack
+        crop_shape = (obs_shape[0] * cfg.frame_stack, crop_size, crop_size)
         used = used_action_dims if cfg.plan_used_actions else None
         self.model = WorldModel(crop_shape, action_dim, strides, cfg, used).to(device)
         self.model.encoder.to(memory_format=self.memory_format)
@@ -74,6 +81,7 @@ class ModemAgent:
         self.bc_done = 0
         self.num_updates = 0
         self._prev_mean: torch.Tensor | None = None
+        self._frames: collections.deque[np.ndarray] = collections.deque(maxlen=cfg.frame_stack)
         # the env step the planning schedules (horizon, std floor) follow: None = the
         # model's env_step, the step of its last update (sync mode: the acting step);
         # an async actor sets its own step, ahead of the learner's by the policy lag
@@ -112,12 +120,23 @@ class ModemAgent:
 
     # ---- acting -------------------------------------------------------------
     def begin_episode(self) -> None:
-        """Forget the last plan (the planner warm-starts within an episode only)."""
+        """Forget the last plan (the planner warm-starts within an episode only) and the
+        episode's frames."""
         self._prev_mean = None
+        self._frames.clear()
+
+    def _stack(self, obs: np.ndarray) -> np.ndarray:
+        """The episode's last ``frame_stack`` frames up to ``obs``, oldest first (the first
+        frame repeated at the start, as the replay's ``stacked_index``)."""
+        while len(self._frames) < self.frame_stack - 1:
+            self._frames.append(obs)
+        self._frames.append(obs)
+        return np.concatenate(self._frames)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """obs: uint8 [6, H, W] -> action float32 [A] in [-1, 1] (centre crop)."""
+        obs = self._stack(obs)
         x = center_crop(torch.as_tensor(obs, device=self.device)[None], self.crop_size)
         z = self._encode(self.model, x)
         if int(self.model.updates) == 0:  # BC prior: phases 1-2
