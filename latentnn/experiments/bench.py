@@ -415,17 +415,20 @@ def bench_loop(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
 
 
 # ---- modem ------------------------------------------------------------------------
-def random_sequences(batch_size: int, horizon: int, image_size: int, device: torch.device):
-    """A SeqBatch of random frames, actions and rewards, every step present."""
+def random_sequences(
+    batch_size: int, horizon: int, image_size: int, device: torch.device, frames: int = 1
+):
+    """A SeqBatch of random frames (``frames`` stacked per observation), actions and
+    rewards, every step present."""
     from latentnn.replay import SeqBatch
 
     g = torch.Generator().manual_seed(0)
-    h, b = horizon, batch_size
-    frames = torch.randint(
-        0, 256, (h + 1, b, 6, image_size, image_size), dtype=torch.uint8, generator=g
+    h, b, c = horizon, batch_size, 6 * frames
+    obs = torch.randint(
+        0, 256, (h + 1, b, c, image_size, image_size), dtype=torch.uint8, generator=g
     )
     batch = SeqBatch(
-        obs=frames,
+        obs=obs,
         action=torch.rand(h, b, ACTION_DIM, generator=g) * 2 - 1,
         reward=-torch.ones(h, b),
         terminated=torch.zeros(h, b),
@@ -459,7 +462,8 @@ def bench_baselines(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
                 size, b = cfg.env.image_size, cfg.replay.batch_size
                 horizon = getattr(agent, "sequence_horizon", 0)
                 if horizon:
-                    batch = random_sequences(b, horizon, size, device)
+                    stack = getattr(agent, "frame_stack", 1)
+                    batch = random_sequences(b, horizon, size, device, stack)
                     shape = f"{b} x {horizon} steps"
                 else:
                     batch, shape = random_batch(b, size, device), f"batch {b}"
