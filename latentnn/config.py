@@ -904,12 +904,26 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+#: fields added with a default that changes what a run does: a config saved before a
+#: field existed ran as this value, so a resumed or re-read run keeps it
+SAVED_BEFORE: dict[str, Any] = {
+    "modem.frame_stack": 1,
+    "modem.plan_used_actions": False,
+    "dreamer.act_used_actions": False,
+}
+
+
 def from_dict(data: dict[str, Any]) -> Config:
-    """Rebuild a saved config (``config.yaml``) without re-applying presets."""
+    """Rebuild a saved config (``config.yaml``) without re-applying presets; a field it
+    predates takes the value it ran with (``SAVED_BEFORE``)."""
     cfg = Config(preset=data.get("preset", "paper"))
     for name in sections(cfg):
         for key, value in (data.get(name) or {}).items():
             set_dotted(cfg, f"{name}.{key}", value)
+    for dotted, value in SAVED_BEFORE.items():
+        name, key = dotted.split(".")
+        if name in data and key not in (data.get(name) or {}):
+            set_dotted(cfg, dotted, value)
     return cfg
 
 

@@ -15,7 +15,15 @@ import torch
 import yaml
 
 from latentnn.checkpoint import find_checkpoint, load_state
-from latentnn.config import Config, from_dict, strides, to_dict, use_exploration, value_bounds
+from latentnn.config import (
+    SAVED_BEFORE,
+    Config,
+    from_dict,
+    strides,
+    to_dict,
+    use_exploration,
+    value_bounds,
+)
 from latentnn.errors import LatentnnError
 from latentnn.logger import Logger
 from latentnn.replay import ReplayBuffer
@@ -118,8 +126,13 @@ def config_diff(
     defaults: dict[str, Any] | None = None,
 ) -> list[str]:
     """The fields that differ, as lines. A field the checkpoint's config lacks (written
-    before the field existed) counts as its default, the behaviour of that older run."""
-    defaults = to_dict(Config()) if defaults is None else defaults
+    before the field existed) counts as what that older run did: its default, or the
+    value in ``SAVED_BEFORE``."""
+    if defaults is None:
+        defaults = to_dict(Config())
+        for dotted, value in SAVED_BEFORE.items():
+            section, key = dotted.split(".")
+            defaults[section][key] = value
     out = []
     for key in sorted(set(saved) | set(current)):
         name = f"{prefix}{key}"

@@ -105,6 +105,28 @@ def test_config_diff_reads_fields_an_older_checkpoint_lacks_as_defaults():
     assert config_diff(old, cfg) == ["agent.critic_layernorm: checkpoint False vs now True"]
 
 
+def test_a_config_saved_before_a_behaviour_field_reads_as_it_ran():
+    """modem's frame stack and the world models' used action dims arrived with defaults
+    that change what a run does: an older run's config (without them) reads as it ran,
+    so it re-reads correctly and cannot resume into the new behaviour unnoticed."""
+    from latentnn.config import from_dict, make_config, to_dict
+    from latentnn.run import config_diff
+
+    now = to_dict(make_config("debug", {"env.task": "fake", "train.method": "modem"}))
+    old = copy.deepcopy(now)
+    del old["modem"]["frame_stack"], old["modem"]["plan_used_actions"]
+    del old["dreamer"]["act_used_actions"]
+    cfg = from_dict(old)
+    assert cfg.modem.frame_stack == 1 and cfg.modem.plan_used_actions is False
+    assert cfg.dreamer.act_used_actions is False
+    assert from_dict(now).modem.frame_stack == 2  # a config that has the field keeps it
+    assert config_diff(old, now) == [
+        "dreamer.act_used_actions: checkpoint False vs now True",
+        "modem.frame_stack: checkpoint 1 vs now 2",
+        "modem.plan_used_actions: checkpoint False vs now True",
+    ]
+
+
 def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
     run = tmp_path / "cli-run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
