@@ -904,26 +904,37 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-#: fields added with a default that changes what a run does: a config saved before a
-#: field existed ran as this value, so a resumed or re-read run keeps it
-SAVED_BEFORE: dict[str, Any] = {
-    "modem.frame_stack": 1,
-    "modem.plan_used_actions": False,
-    "dreamer.act_used_actions": False,
+#: fields added with a default that changes what a run of one method does: a config of
+#: that method saved before the field existed ran as this value, so a resumed or re-read
+#: run keeps it. field -> (method, value)
+SAVED_BEFORE: dict[str, tuple[str, Any]] = {
+    "modem.frame_stack": ("modem", 1),
+    "modem.plan_used_actions": ("modem", False),
+    "dreamer.act_used_actions": ("dreamerv2", False),
 }
+
+
+def saved_before(data: dict[str, Any]) -> dict[str, Any]:
+    """The ``SAVED_BEFORE`` fields a saved config ``data`` lacks and whose method it ran:
+    field -> the value that run used."""
+    method = (data.get("train") or {}).get("method")
+    out = {}
+    for dotted, (m, value) in SAVED_BEFORE.items():
+        name, key = dotted.split(".")
+        if m == method and key not in (data.get(name) or {}):
+            out[dotted] = value
+    return out
 
 
 def from_dict(data: dict[str, Any]) -> Config:
     """Rebuild a saved config (``config.yaml``) without re-applying presets; a field it
-    predates takes the value it ran with (``SAVED_BEFORE``)."""
+    predates takes the value it ran with (``saved_before``)."""
     cfg = Config(preset=data.get("preset", "paper"))
     for name in sections(cfg):
         for key, value in (data.get(name) or {}).items():
             set_dotted(cfg, f"{name}.{key}", value)
-    for dotted, value in SAVED_BEFORE.items():
-        name, key = dotted.split(".")
-        if name in data and key not in (data.get(name) or {}):
-            set_dotted(cfg, dotted, value)
+    for dotted, value in saved_before(data).items():
+        set_dotted(cfg, dotted, value)
     return cfg
 
 

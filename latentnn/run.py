@@ -16,9 +16,9 @@ import yaml
 
 from latentnn.checkpoint import find_checkpoint, load_state
 from latentnn.config import (
-    SAVED_BEFORE,
     Config,
     from_dict,
+    saved_before,
     strides,
     to_dict,
     use_exploration,
@@ -127,10 +127,10 @@ def config_diff(
 ) -> list[str]:
     """The fields that differ, as lines. A field the checkpoint's config lacks (written
     before the field existed) counts as what that older run did: its default, or the
-    value in ``SAVED_BEFORE``."""
+    value that run used (``config.saved_before``)."""
     if defaults is None:
         defaults = to_dict(Config())
-        for dotted, value in SAVED_BEFORE.items():
+        for dotted, value in saved_before(saved).items():
             section, key = dotted.split(".")
             defaults[section][key] = value
     out = []

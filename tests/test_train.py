@@ -107,8 +107,9 @@ def test_config_diff_reads_fields_an_older_checkpoint_lacks_as_defaults():
 
 def test_a_config_saved_before_a_behaviour_field_reads_as_it_ran():
     """modem's frame stack and the world models' used action dims arrived with defaults
-    that change what a run does: an older run's config (without them) reads as it ran,
-    so it re-reads correctly and cannot resume into the new behaviour unnoticed."""
+    that change what a run of that method does: an older run's config (without them)
+    reads as it ran, so it re-reads correctly and cannot resume into the new behaviour
+    unnoticed; runs of the other methods, which ignore these fields, still resume."""
     from latentnn.config import from_dict, make_config, to_dict
     from latentnn.run import config_diff
 
@@ -118,13 +119,21 @@ def test_a_config_saved_before_a_behaviour_field_reads_as_it_ran():
     del old["dreamer"]["act_used_actions"]
     cfg = from_dict(old)
     assert cfg.modem.frame_stack == 1 and cfg.modem.plan_used_actions is False
-    assert cfg.dreamer.act_used_actions is False
     assert from_dict(now).modem.frame_stack == 2  # a config that has the field keeps it
     assert config_diff(old, now) == [
-        "dreamer.act_used_actions: checkpoint False vs now True",
         "modem.frame_stack: checkpoint 1 vs now 2",
         "modem.plan_used_actions: checkpoint False vs now True",
     ]
+    assert from_dict(old).dreamer.act_used_actions is True  # another method's field
+    # a run of another method (here SAC's rad+is+vc) is unaffected: it still resumes
+    sac_now = to_dict(make_config("debug", {"env.task": "fake"}))
+    sac_old = copy.deepcopy(sac_now)
+    del sac_old["modem"]["frame_stack"], sac_old["dreamer"]["act_used_actions"]
+    assert config_diff(sac_old, sac_now) == []
+    dreamer_old = to_dict(make_config("debug", {"env.task": "fake", "train.method": "dreamerv2"}))
+    del dreamer_old["dreamer"]["act_used_actions"], dreamer_old["modem"]["frame_stack"]
+    assert from_dict(dreamer_old).dreamer.act_used_actions is False
+    assert from_dict(dreamer_old).modem.frame_stack == 2
 
 
 def test_cli_trains_in_subprocess_and_survives_sigterm(tmp_path, fake_demos):
