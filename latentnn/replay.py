@@ -232,9 +232,8 @@ class ReplayBuffer:
             going &= self.terminated[cur] == 0
             cur = np.where(going, self._next_slot(cur), cur)
             going &= self.valid[cur]
-        prev = self._next_slot(slots, -1)
         # slot 0 opens the first demo (with no demos it is a ring slot like the others)
-        first = ((slots == 0) & (self.num_demo_slots > 0)) | ~self.valid[np.maximum(prev, 0)]
+        first = self._episode_start(slots, self._next_slot(slots, -1))
         return going | (first & self.valid[slots])
 
     def _sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -282,40 +281,34 @@ class ReplayBuffer:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(uint8 [B, 6 * frames, H, W] observations, float32 [B, 7] actions) of a batch
         ``sample`` would draw, without their next frames; ``frames`` > 1: each observation
-        with the frames before it (``stacked_index``)."""
+        with the frames before it (``stacked_frames``)."""
         slots = self.sample_slots(batch_size, demo_fraction, rng)
         obs = torch.from_numpy(self.stacked_obs(slots, frames)).to(self.device)
         return obs, torch.from_numpy(self.actions[slots]).to(self.device)
 
     def stacked_obs(self, slots: np.ndarray, frames: int = 1) -> np.ndarray:
         """uint8 [B, 6 * frames, H, W]: each slot's frame with the ``frames - 1`` before it
-        in its episode, oldest first (``stacked_index``)."""
-        return self._stacked_frames(self.stacked_index(slots[None], frames), frames)[0]
+        in its episode, oldest first (``stacked_frames``)."""
+        return self.stacked_frames(slots[None], frames)[0]
 
-    def previous_slots(self, slots: np.ndarray) -> np.ndarray:
-        """The frame before each slot in its episode; the slot itself at an episode's first
-        frame (whose predecessor, if any, is another episode's last frame: no transition)."""
-        prev = self._next_slot(slots, -1)
-        first = ((slots == 0) & (self.num_demo_slots > 0)) | ~self.valid[np.maximum(prev, 0)]
-        return np.where(first, slots, prev)
-
-    def stacked_index(self, idx: np.ndarray, frames: int) -> np.ndarray:
-        """Slot rows ``idx`` [T, B] (consecutive frames of B sequences) extended by the
-        ``frames - 1`` frames before the first row: [frames - 1 + T, B]. At an episode's
-        start the first frame repeats (as a frame stack starts)."""
+    def stacked_frames(self, idx: np.ndarray, frames: int = 1) -> np.ndarray:
+        """uint8 [T, B, 6 * frames, H, W]: the frames of slot rows ``idx`` [T, B]
+        (consecutive frames of B sequences), each stacked along the channels with the
+        ``frames - 1`` before it in its episode, oldest first; at an episode's first frame
+        that frame repeats (as a frame stack starts)."""
         if frames == 1:
-            return idx
+            return self.frames[idx]
         before = [idx[0]]
         for _ in range(frames - 1):
-            before.insert(0, self.previous_slots(before[0]))
-        return np.concatenate([np.stack(before[:-1]).reshape(-1, idx.shape[1]), idx])
+            prev = self._next_slot(before[0], -1)
+            before.insert(0, np.where(self._episode_start(before[0], prev), before[0], prev))
+        f = self.frames[np.concatenate([np.stack(before[:-1]), idx])]
+        return np.concatenate([f[j : j + len(idx)] for j in range(frames)], axis=2)
 
-    def _stacked_frames(self, ext: np.ndarray, frames: int) -> np.ndarray:
-        """uint8 [T, B, 6 * frames, H, W] from ``stacked_index`` rows: row t stacks frames
-        t .. t + frames - 1 of ``ext`` along the channels, oldest first."""
-        f = self.frames[ext]
-        t = len(ext) - frames + 1
-        return np.concatenate([f[j : j + t] for j in range(frames)], axis=2)
+    def _episode_start(self, slots: np.ndarray, prev: np.ndarray) -> np.ndarray:
+        """bool per slot: it opens its episode (``prev``, the slot before it, is another
+        episode's last frame, with no transition, or nothing: slot 0 of the demos)."""
+        return ((slots == 0) & (self.num_demo_slots > 0)) | ~self.valid[np.maximum(prev, 0)]
 
     def gather_n_step(self, slots: np.ndarray, n: int, gamma: float) -> Batch:
         """Like ``gather``, with n-step returns: reward = sum_k gamma^k r_{t+k} over up to
@@ -368,7 +361,7 @@ class ReplayBuffer:
             return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
 
         return SeqBatch(
-            obs=put(self._stacked_frames(self.stacked_index(idx, frames), frames)),
+            obs=put(self.stacked_frames(idx, frames)),
             action=put(self.actions[steps] * mask[..., None]),
             reward=put(self.rewards[steps] * mask),
             terminated=put(self.terminated[steps] * mask),

@@ -194,7 +194,7 @@ def make_agent(
             autocast_dtype=runtime.autocast_dtype,
             channels_last=runtime.channels_last,
             num_demo_steps=num_demo_steps,
-            used_action_dims=_used_action_dims(cfg),
+            used_action_dims=_used_action_dims(cfg) if cfg.modem.plan_used_actions else None,
         )
 
     cls, extra = SACAgent, {}

@@ -155,9 +155,9 @@ class DreamerAgent:
         seen = torch.cat([torch.ones(1, b, device=frames.device), batch.mask])
         h, z = m.rssm.initial(b, frames.device)
         hs, zs, kl_prior, kl_post = [], [], [], []
+        actions = batch.action[..., : self.used]  # the dims the model takes
         for t in range(steps + 1):
-            a = torch.zeros(b, self.used, device=h.device) if t == 0 else batch.action[t - 1]
-            a = a[..., : self.used]
+            a = torch.zeros(b, self.used, device=h.device) if t == 0 else actions[t - 1]
             h, z, prior, post = m.rssm.obs_step(h, z, a, embed[t])
             hs.append(h)
             zs.append(z)

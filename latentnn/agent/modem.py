@@ -11,7 +11,7 @@ the paper's model-based baseline).
    MPPI planning with the world model (``tdmpc.plan``).
 
 The encoder sees the last ``modem.frame_stack`` frames (MoDem's 2; demo and replay
-frames are stacked the same way, ``ReplayBuffer.stacked_index``), and only the action dims
+frames are stacked the same way, ``ReplayBuffer.stacked_frames``), and only the action dims
 the task uses are modelled and planned (``modem.plan_used_actions``).
 
 Departures from MoDem's release, each stated: no proprioceptive state input (our tasks
@@ -64,8 +64,7 @@ class ModemAgent:
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
         self.frame_stack = cfg.frame_stack
         crop_shape = (obs_shape[0] * cfg.frame_stack, crop_size, crop_size)
-        used = used_action_dims if cfg.plan_used_actions else None
-        self.model = WorldModel(crop_shape, action_dim, strides, cfg, used).to(device)
+        self.model = WorldModel(crop_shape, action_dim, strides, cfg, used_action_dims).to(device)
         self.model.encoder.to(memory_format=self.memory_format)
         self.target = copy.deepcopy(self.model).requires_grad_(False)
         fused = device.type in ("cpu", "cuda")
@@ -127,7 +126,7 @@ class ModemAgent:
 
     def _stack(self, obs: np.ndarray) -> np.ndarray:
         """The episode's last ``frame_stack`` frames up to ``obs``, oldest first (the first
-        frame repeated at the start, as the replay's ``stacked_index``)."""
+        frame repeated at the start, as the replay's ``stacked_frames``)."""
         while len(self._frames) < self.frame_stack - 1:
             self._frames.append(obs)
         self._frames.append(obs)

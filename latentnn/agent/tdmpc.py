@@ -149,7 +149,7 @@ def plan(
     z = z0.expand(cfg.num_samples + n_pi, -1)
     for _ in range(cfg.iterations):
         noise = torch.randn(horizon, cfg.num_samples, a_dim, device=dev)
-        sampled = (mean[:, None] + std[:, None] * noise).clamp(-1.0, 1.0) * model.action_mask
+        sampled = (mean[:, None] + std[:, None] * noise).clamp(-1.0, 1.0)
         actions = torch.cat([sampled, pi_actions], dim=1)
         value = rollout_value(model, z, actions, gamma, cfg.min_std).nan_to_num(0.0)
         elite_value, elite_idx = torch.topk(value, cfg.num_elites)
@@ -164,4 +164,6 @@ def plan(
     action = elites[0, pick]
     if explore:
         action = action + std[0] * torch.randn(a_dim, device=dev)
+    # the model ignores the dims its task does not use (``WorldModel.action_mask``), so
+    # they rank nothing; the action leaves them at 0
     return action.clamp(-1.0, 1.0) * model.action_mask, mean
