@@ -49,11 +49,41 @@ class Broadcast(nn.Module):
         return self.convs(torch.cat([tiled, self.coords.expand(len(z), -1, -1, -1)], 1))
 
 
+class SpatialSoftmax(nn.Module):
+    """Deep spatial autoencoder head (Finn et al. 2016, arXiv:1509.06113): each feature
+    map [B, C, H, W] becomes its softmax-weighted mean (x, y) -> [B, 2C], with a learned
+    temperature (``--temperature`` at the start). A small object that one channel
+    responds to moves that channel's keypoint with it, so the code carries its position
+    from the first update on."""
+
+    def __init__(self, temperature: float = 1.0) -> None:
+        super().__init__()
+        self.log_temp = nn.Parameter(torch.tensor(float(temperature)).log())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, c, h, w = x.shape
+        # each map standardised over its positions first: a random conv's maps vary by only
+        # ~0.03, far too little for a softmax to single out a 27-pixel ball
+        f = x.flatten(2)
+        f = (f - f.mean(-1, keepdim=True)) / (f.std(-1, keepdim=True) + 1e-6)
+        attn = torch.softmax(f / self.log_temp.exp(), -1).view(b, c, h, w)
+        ys = torch.linspace(-1, 1, h, device=x.device)
+        xs = torch.linspace(-1, 1, w, device=x.device)
+        return torch.cat([(attn.sum(3) * ys).sum(-1), (attn.sum(2) * xs).sum(-1)], 1)
+
+
 def autoencoder(
-    zdim: int, act: type[nn.Module], size: int, znorm: bool = False, broadcast: bool = False
+    zdim: int,
+    act: type[nn.Module],
+    size: int,
+    znorm: bool = False,
+    broadcast: bool = False,
+    keypoints: bool = False,
+    temperature: float = 1.0,
 ) -> tuple[nn.Module, nn.Module]:
     """``znorm``: the code batch-normalised (no affine), so its spread cannot vanish;
-    ``broadcast``: the spatial-broadcast decoder."""
+    ``broadcast``: the spatial-broadcast decoder; ``keypoints``: a spatial-softmax encoder
+    (convs of strides 2, 1, 1, then keypoints and a linear map to the code)."""
     side = size // 8
 
     def up(c_out: int, last: bool = False) -> list[nn.Module]:
@@ -61,11 +91,18 @@ def autoencoder(
             [] if last else [act()]
         )
 
-    enc = nn.Sequential(
-        nn.Conv2d(3, 32, 3, 2), act(), nn.Conv2d(32, 32, 3, 2), act(),
-        nn.Conv2d(32, 32, 3, 2), act(), nn.Flatten(), nn.LazyLinear(256), act(),
-        nn.Linear(256, zdim), *([nn.BatchNorm1d(zdim, affine=False)] if znorm else []),
-    )  # fmt: skip
+    norm = [nn.BatchNorm1d(zdim, affine=False)] if znorm else []
+    if keypoints:
+        enc = nn.Sequential(
+            nn.Conv2d(3, 32, 3, 2), act(), nn.Conv2d(32, 32, 3, 1), act(),
+            nn.Conv2d(32, 32, 3, 1), SpatialSoftmax(temperature), nn.Linear(64, zdim), *norm,
+        )  # fmt: skip
+    else:
+        enc = nn.Sequential(
+            nn.Conv2d(3, 32, 3, 2), act(), nn.Conv2d(32, 32, 3, 2), act(),
+            nn.Conv2d(32, 32, 3, 2), act(), nn.Flatten(), nn.LazyLinear(256), act(),
+            nn.Linear(256, zdim), *norm,
+        )  # fmt: skip
     if broadcast:
         return enc, Broadcast(zdim, act, size)
     dec = nn.Sequential(
@@ -82,6 +119,8 @@ def main() -> None:
     p.add_argument("--act", choices=tuple(ACTIVATIONS), default="elu")
     p.add_argument("--znorm", action="store_true", help="batch-normalise the code")
     p.add_argument("--broadcast", action="store_true", help="spatial-broadcast decoder")
+    p.add_argument("--keypoints", action="store_true", help="spatial-softmax encoder")
+    p.add_argument("--temperature", type=float, default=1.0, help="keypoints' initial one")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--updates", type=int, default=3000)
     p.add_argument("--every", type=int, default=250)
@@ -99,7 +138,12 @@ def main() -> None:
     probe = pair_obs.flatten(0, 1)[:128].float() / 255
     ball = ((probe - median).abs().sum(1, keepdim=True) > 0.1).expand_as(probe)
     enc, dec = autoencoder(
-        args.zdim, ACTIVATIONS[args.act], args.image_size, args.znorm, args.broadcast
+        args.zdim,
+        ACTIVATIONS[args.act],
+        args.image_size,
+        args.znorm,
+        args.broadcast,
+        args.keypoints,
     )
     enc(probe[:2])  # shape the lazy layer
     opt = torch.optim.Adam([*enc.parameters(), *dec.parameters()], lr=args.lr)
