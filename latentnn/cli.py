@@ -69,6 +69,14 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_check_demos(args: argparse.Namespace) -> int:
+    from latentnn.demos.check import check_demos, format_replays
+
+    results = check_demos(args.demos, args.max_demos)
+    print(format_replays(results))
+    return 0 if all(r.ok for r in results) else 1
+
+
 def _rate(x: float) -> str:
     return "none yet" if x != x else f"{x:.2f}"  # nan: no evaluation ran
 
@@ -298,6 +306,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser(
+        "check-demos",
+        help="replay a demo file's actions in its env: success, rewards, frames (exit 1 if not)",
+        description="Rebuild the demos' env from the file, start each demo from its recorded "
+        "first state, step it with the recorded actions through the env's own action path and "
+        "compare the step that reaches the goal, the rewards, the rendered frames and the "
+        "simulator states with the file's.",
+    )
+    p.add_argument("demos", help="demo HDF5 file written by `latentnn collect` or `teleop`")
+    p.add_argument("--max-demos", type=int, help="replay only the first N demos")
+    p.set_defaults(func=cmd_check_demos)
 
     p = sub.add_parser(
         "teleop",

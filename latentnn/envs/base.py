@@ -53,6 +53,8 @@ class PixelTaskEnv(gym.Env):
     ``info`` always holds ``success`` (bool, this step), ``episode_success`` (any step
     of the episode so far), ``state`` (float64 flat simulator
     state) and ``gt`` (dict of ground-truth arrays, for scripted policies only).
+    ``reset(options={"state": s})`` starts the episode from a recorded ``info["state"]``
+    (a demo file's ``states`` row) in tasks with ``restores_state``.
     """
 
     metadata = {"render_modes": ["rgb_array"]}
@@ -70,6 +72,9 @@ class PixelTaskEnv(gym.Env):
     #: every step takes at least this long, the rest slept (``env.min_step_s``): a real
     #: robot's step time (the paper's ~0.5 s) rehearsed in simulation
     min_step_s: float = 0.0
+    #: ``reset(options={"state": ...})`` puts the simulator in a recorded state
+    #: (``latentnn check-demos`` replays demo files from their first state)
+    restores_state: bool = False
 
     def __init__(
         self,
@@ -125,6 +130,8 @@ class PixelTaskEnv(gym.Env):
         return self._t
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options and "state" in options and not self.restores_state:
+            raise LatentnnError(f"task {self.task} cannot start from a recorded state")
         self._begin_episode(seed)
         self._reset_sim(self._rng, options or {})
         success = bool(self._is_success())

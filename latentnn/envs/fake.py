@@ -22,6 +22,7 @@ class FakeImageEnv(PixelTaskEnv):
     camera_names = ("top", "local")
     task = "fake"
     used_action_dims = 2
+    restores_state = True
 
     def __init__(
         self,
@@ -39,7 +40,9 @@ class FakeImageEnv(PixelTaskEnv):
         self.pos = np.zeros(2)
 
     def _reset_sim(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
-        if "pos" in options:
+        if "state" in options:  # a recorded _sim_state: pos, goal
+            self.pos = np.asarray(options["state"], dtype=np.float64)[:2].copy()
+        elif "pos" in options:
             self.pos = np.asarray(options["pos"], dtype=np.float64).copy()
         else:
             self.pos = np.array([-0.6, -0.6]) + rng.uniform(-1, 1, 2) * self.start_noise

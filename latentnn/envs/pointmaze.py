@@ -313,6 +313,7 @@ class PointMazeEnv(PixelTaskEnv):
     camera_names = ("top", "follow")
     task = "pointmaze"
     used_action_dims = 2
+    restores_state = True
     #: the maze for error messages
     maze_name = "U-maze"
     #: gymnasium-robotics map (1 = wall), start and goal cells (row, col)
@@ -423,6 +424,12 @@ class PointMazeEnv(PixelTaskEnv):
 
     # ---- PixelTaskEnv hooks -------------------------------------------------
     def _reset_sim(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
+        if "state" in options:  # a recorded _sim_state: pos, vel, goal
+            state = np.asarray(options["state"], dtype=np.float64)
+            self._point.data.time = 0.0
+            self._set_ball(state[:2])
+            self._point.set_state(state[:2], state[2:4])
+            return
         if "d4rl_pos" in options:
             xy = self._d4rl_to_xy(options["d4rl_pos"])
         elif "pos" in options:

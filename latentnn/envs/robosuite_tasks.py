@@ -109,6 +109,7 @@ class RobosuiteTaskEnv(PixelTaskEnv):
     """
 
     camera_names = CAMERAS
+    restores_state = True
     #: the robosuite environment class; subclasses set it
     robosuite_cls: type = Lift
     #: extra constructor arguments for ``robosuite_cls``
@@ -206,6 +207,17 @@ class RobosuiteTaskEnv(PixelTaskEnv):
         seed = int(rng.integers(2**63))
         self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         self._obs = self._env.reset()
+        if "state" in options:  # a recorded _sim_state (MuJoCo's flattened time, qpos, qvel)
+            state = np.asarray(options["state"], dtype=np.float64)
+            sim = self._env.sim
+            if state.shape != sim.get_state().flatten().shape:
+                raise LatentnnError(
+                    f"a {self.task} state has {sim.get_state().flatten().size} values, got "
+                    f"{state.size}: the demos were recorded with another robot or task"
+                )
+            sim.set_state_from_flattened(state)
+            sim.forward()
+            self._obs = self._env._get_observations(force_update=True)
 
     def _apply_action(self, action: np.ndarray) -> None:
         self._obs, _, _, _ = self._env.step(action.astype(np.float64))
