@@ -121,6 +121,11 @@ def main() -> None:
     p.add_argument("--broadcast", action="store_true", help="spatial-broadcast decoder")
     p.add_argument("--keypoints", action="store_true", help="spatial-softmax encoder")
     p.add_argument("--temperature", type=float, default=1.0, help="keypoints' initial one")
+    p.add_argument(
+        "--mean-image",
+        action="store_true",
+        help="the mean image subtracted at the input and added to the output (the ball alone)",
+    )
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--updates", type=int, default=3000)
     p.add_argument("--every", type=int, default=250)
@@ -136,6 +141,7 @@ def main() -> None:
     frames = buf.gather(np.flatnonzero(buf.valid)).obs  # uint8 [N, 3, S, S]
     median = (frames[:512].float() / 255).median(0).values
     probe = pair_obs.flatten(0, 1)[:128].float() / 255
+    mean = frames[:2048].float().mean(0) / 255 if args.mean_image else torch.zeros_like(median)
     ball = ((probe - median).abs().sum(1, keepdim=True) > 0.1).expand_as(probe)
     enc, dec = autoencoder(
         args.zdim,
@@ -152,14 +158,14 @@ def main() -> None:
     start = time.perf_counter()
     for u in range(1, args.updates + 1):
         x = frames[rng.integers(0, len(frames), args.batch)].float() / 255
-        loss = (dec(enc(x)) - x).pow(2).sum((1, 2, 3)).mean()
+        loss = (dec(enc(x - mean)) + mean - x).pow(2).sum((1, 2, 3)).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
         if u % args.every == 0:
             with torch.no_grad():  # batch norm (--znorm) with the 128 probe frames' statistics
-                z = enc(probe)
-                err = (dec(z) - probe).pow(2)
+                z = enc(probe - mean)
+                err = (dec(z) + mean - probe).pow(2)
             print(
                 f"updates {u} loss {loss.item():.2f} ball {err[ball].mean():.4f} "
                 f"bg {err[~ball].mean():.5f} zstd {z.std(0).mean():.4f} "
