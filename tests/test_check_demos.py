@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import h5py
 import numpy as np
 import pytest
@@ -82,20 +84,46 @@ def test_bad_max_demos_is_one_clear_error(tmp_path):
         check_demos(path, max_demos=0)
 
 
-def test_lift_demo_replays_from_its_recorded_state(tmp_path):
+def test_demo_files_keep_each_demos_reset_seed(tmp_path):
+    path, episodes = _demo_file(tmp_path, "fake", 2)
+    assert [ep.seed for ep in episodes] == [3, 4]  # collect's seed + attempt
+    loaded, _ = load_demos(path)
+    assert [ep.seed for ep in loaded] == [3, 4]
+    with h5py.File(path, "r+") as f:  # a file written before the seed was stored
+        del f["data/demo_0"].attrs["latentnn_seed"]
+    assert load_demos(path)[0][0].seed is None
+    assert [r.seeded for r in check_demos(path)] == [False, True]
+
+
+def test_wrong_state_and_a_robot_file_are_one_clear_error(tmp_path):
+    env = make_env("fake", image_size=32)
+    with pytest.raises(LatentnnError, match=r"a fake state has 4 values, got shape \[6\]"):
+        env.reset(options={"state": np.zeros(6)})
+    path, _ = _demo_file(tmp_path, "fake", 1)
+    with h5py.File(path, "r+") as f:  # the same file, as if recorded on a robot
+        f["data"].attrs["latentnn_env_args"] = '{"env_name": "robot", "env_kwargs": {}}'
+    # refused before an env (here: a robot connection) is built
+    with pytest.raises(LatentnnError, match="task robot cannot start from a recorded state"):
+        check_demos(path)
+
+
+@pytest.mark.parametrize("task", ["lift", "door"])
+def test_robosuite_demos_replay_from_their_seed_and_state(tmp_path, task):
+    """Door's frame pose is drawn at reset into the model, not the state: only a reset
+    with the recording's seed (5, not the demo's index 0) puts it back."""
     pytest.importorskip("robosuite")
-    path, episodes = _demo_file(tmp_path, "lift", 1)
-    episodes, meta = load_demos(path)
-    env = make_env("lift", image_size=meta["image_size"], **meta["env_kwargs"])
-    obs, info = env.reset(seed=11, options={"state": episodes[0].states[0]})
-    # MuJoCo's state restored exactly, so the first frame is the recorded one
+    episodes, stats = collect_demos(task, 1, image_size=32, seed=5)
+    path = tmp_path / f"{task}.hdf5"
+    save_demos(path, episodes, task=task, image_size=32, camera_names=stats["camera_names"])
+    (result,) = check_demos(path)
+    assert result.ok and result.seeded and result.replayed_success == episodes[0].length
+    # reset with its seed, the demo replays bit for bit
+    assert result.pixel_error == 0.0 and result.state_error == 0.0
+    env = make_env(task, image_size=32)
+    obs, info = env.reset(seed=5, options={"state": episodes[0].states[0]})
+    assert np.array_equal(obs, episodes[0].obs[0])
     assert np.array_equal(info["state"], episodes[0].states[0])
-    # the first frame is the recorded one but for a few pixels: robosuite renders the
-    # frames it returns from the kinematics of the last physics substep (a step computes
-    # positions before it integrates), the restored state from the state itself
-    assert np.abs(obs.astype(int) - episodes[0].obs[0]).mean() < 0.5
-    result = replay_demo(env, episodes[0])
+    if task == "door":  # without its seed, the frame stands elsewhere: the replay drifts
+        unseeded = dataclasses.replace(episodes[0], seed=None)
+        assert replay_demo(env, unseeded).state_error > 1e-2
     env.close()
-    assert result.ok and result.replayed_success == episodes[0].length
-    with pytest.raises(LatentnnError, match="recorded with another robot or task"):
-        make_env("lift", image_size=32).reset(options={"state": np.zeros(5)})

@@ -10,10 +10,10 @@ the recorded actions, comparing step by step. ``latentnn check-demos FILE`` prin
 table and fails (exit 1) when a demo does not reproduce: when the goal is not reached on
 the recorded step, or a reward differs.
 
-The frame and state errors are reported, not judged. On the deterministic tasks (fake,
-PointMaze) both are 0. robosuite's are small but not 0: its returned frames are rendered
-at one of the last physics substeps of a step (where its observables' sampling timer
-falls), and contacts (a grasped cube) make the states drift slightly.
+A state vector does not hold everything a reset draws (robosuite's Door places its frame
+in the model), so each demo first resets with the seed it was recorded from
+(``Episode.seed``, stored by ``latentnn collect`` and ``teleop``). The frame and state
+errors are reported, not judged: 0 when the replay is exact.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 
 from latentnn.demos.episode import Episode
 from latentnn.demos.io import load_demos
-from latentnn.envs import make_env
+from latentnn.envs import make_env, task_class
 from latentnn.envs.base import PixelTaskEnv
 from latentnn.errors import LatentnnError
 
@@ -35,6 +35,7 @@ class DemoReplay:
     """How one demo replayed. Steps count from 1 (the step whose action reached o_t)."""
 
     demo: int
+    seeded: bool  # the file holds the demo's reset seed (what a state does not hold)
     steps: int  # recorded actions
     recorded_success: int | None  # step the file marks as reaching the goal
     replayed_success: int | None  # first step of the replay with info["success"]
@@ -53,9 +54,11 @@ class DemoReplay:
 
 
 def replay_demo(env: PixelTaskEnv, episode: Episode, index: int = 0) -> DemoReplay:
-    """Replay ``episode`` in ``env`` from its first recorded state; stops where the env
-    ends the episode (terminated or truncated) or the actions run out."""
-    env.reset(seed=index, options={"state": episode.states[0]})
+    """Replay ``episode`` in ``env`` from its first recorded state, after a reset with
+    its recorded seed (``index`` when the file has none); stops where the env ends the
+    episode (terminated or truncated) or the actions run out."""
+    seed = index if episode.seed is None else episode.seed
+    env.reset(seed=seed, options={"state": episode.states[0]})
     replayed = None
     mismatches, pixel, state_err, steps = 0, 0.0, 0.0, 0
     for t, action in enumerate(episode.actions):
@@ -71,6 +74,7 @@ def replay_demo(env: PixelTaskEnv, episode: Episode, index: int = 0) -> DemoRepl
     marked = np.flatnonzero(episode.terminated)
     return DemoReplay(
         demo=index,
+        seeded=episode.seed is not None,
         steps=episode.length,
         recorded_success=int(marked[0]) + 1 if marked.size else None,
         replayed_success=replayed,
@@ -89,6 +93,8 @@ def check_demos(path: str | os.PathLike, max_demos: int | None = None) -> list[D
         raise LatentnnError(
             f"{path} was not written by latentnn: its env cannot be rebuilt for a replay"
         )
+    if not task_class(meta["task"]).restores_state:  # before building it (a robot connects)
+        raise LatentnnError(f"task {meta['task']} cannot start from a recorded state")
     env = make_env(meta["task"], image_size=meta["image_size"], **meta["env_kwargs"])
     try:
         return [replay_demo(env, ep, i) for i, ep in enumerate(episodes[:max_demos])]
@@ -110,6 +116,13 @@ def format_replays(results: list[DemoReplay]) -> str:
             f"{r.pixel_error:>9.2f}  {r.state_error:>9.2e}" + ("" if r.ok else "  NOT REPRODUCED")
         )
     bad = sum(not r.ok for r in results)
+    unseeded = sum(not r.seeded for r in results)
+    if unseeded:
+        lines.append(
+            f"{unseeded} demos have no reset seed in the file (written before latentnn stored "
+            "it): they replay after a reset with their index as seed, so what a reset draws "
+            "that the state does not hold (Door's frame pose) may differ"
+        )
     lines.append(
         f"{len(results) - bad} of {len(results)} demos reproduce: the goal on the recorded step "
         "with the recorded rewards"

@@ -16,6 +16,8 @@ class Episode:
     rewards:    float32 [T]
     terminated: bool    [T]   goal reached at that step (no bootstrap)
     states:     float64 [T+1, S] ground-truth simulator state (analysis only)
+    seed:       the ``env.reset`` seed it started from, when known (replays use it:
+                a task may randomise at reset what its state vector does not hold)
     """
 
     obs: np.ndarray
@@ -23,6 +25,7 @@ class Episode:
     rewards: np.ndarray
     terminated: np.ndarray
     states: np.ndarray
+    seed: int | None = None
 
     @property
     def length(self) -> int:

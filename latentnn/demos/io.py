@@ -5,7 +5,7 @@ Layout (one group per trajectory ``o_0, a_0, ..., a_{T-1}, o_T``)::
     data/                         attrs: env_args (JSON), latentnn_env_args (JSON), total,
                                          latentnn_image_size, latentnn_cameras (JSON list),
                                          latentnn_r_done
-    data/demo_{i}/                attrs: num_samples = T
+    data/demo_{i}/                attrs: num_samples = T, latentnn_seed (the reset seed)
         obs/<camera>_image        uint8   [T, H, W, 3]  o_0 .. o_{T-1}, one per camera
         next_obs/<camera>_image   uint8   [T, H, W, 3]  o_1 .. o_T
         actions                   float32 [T, 7]
@@ -135,6 +135,8 @@ def _robomimic_env_args(task: str, image_size: int) -> dict | None:
 def _write_episode(g: h5py.Group, ep: Episode, camera_names: tuple[str, str]) -> None:
     t = ep.length
     g.attrs["num_samples"] = t
+    if ep.seed is not None:
+        g.attrs["latentnn_seed"] = int(ep.seed)
     hwc = ep.obs.transpose(0, 2, 3, 1)  # [T+1, H, W, 6]
     for key, frames in (("obs", hwc[:-1]), ("next_obs", hwc[1:])):
         grp = g.create_group(key)
@@ -382,5 +384,6 @@ def _read_episode(
         rewards=rewards,
         terminated=dones.astype(bool),
         states=states.astype(np.float64),
+        seed=int(g.attrs["latentnn_seed"]) if "latentnn_seed" in g.attrs else None,
     )
     return ep, padded

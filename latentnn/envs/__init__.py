@@ -35,11 +35,15 @@ def default_max_steps(task: str) -> int:
     return _lookup(task)[2]
 
 
-def used_action_dims(task: str) -> int:
-    """How many leading action dims task ``task`` uses (``PixelTaskEnv.used_action_dims``;
-    imports the task's module)."""
+def task_class(task: str) -> type[PixelTaskEnv]:
+    """The env class of task ``task`` (imports its module, builds nothing)."""
     module_name, cls_name, _ = _lookup(task)
-    return int(getattr(importlib.import_module(module_name), cls_name).used_action_dims)
+    return getattr(importlib.import_module(module_name), cls_name)
+
+
+def used_action_dims(task: str) -> int:
+    """How many leading action dims task ``task`` uses (``PixelTaskEnv.used_action_dims``)."""
+    return int(task_class(task).used_action_dims)
 
 
 def _lookup(task: str) -> tuple[str, str, int]:
@@ -66,11 +70,9 @@ def make_env(
     ``min_step_s``: each step lasts at least this long (``PixelTaskEnv.min_step_s``);
     extra ``kwargs`` go to the task class (e.g. rendering options).
     """
-    module_name, cls_name, default_len = _lookup(task)
+    default_len = _lookup(task)[2]
     check_image_size(image_size)
-    module = importlib.import_module(module_name)
-    cls = getattr(module, cls_name)
-    env = cls(
+    env = task_class(task)(
         image_size=image_size,
         max_steps=max_steps or default_len,
         r_done=r_done,

@@ -130,9 +130,7 @@ class PixelTaskEnv(gym.Env):
         return self._t
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if options and "state" in options and not self.restores_state:
-            raise LatentnnError(f"task {self.task} cannot start from a recorded state")
-        self._begin_episode(seed)
+        self._begin_episode(seed, options)
         self._reset_sim(self._rng, options or {})
         success = bool(self._is_success())
         self._episode_success = success
@@ -151,7 +149,9 @@ class PixelTaskEnv(gym.Env):
         return obs, reward, terminated, truncated, self._info(success)
 
     # ---- the episode contract, shared with envs that override reset/step ------------------
-    def _begin_episode(self, seed: int | None) -> None:
+    def _begin_episode(self, seed: int | None, options: dict[str, Any] | None = None) -> None:
+        if options and "state" in options:
+            self._check_state(options["state"])
         gym.Env.reset(self, seed=seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -183,6 +183,17 @@ class PixelTaskEnv(gym.Env):
         return enlarge(frames, size)
 
     # ---- helpers ----------------------------------------------------------
+    def _check_state(self, state) -> None:
+        """Refuse a recorded state this task cannot start from, in one line."""
+        if not self.restores_state:
+            raise LatentnnError(f"task {self.task} cannot start from a recorded state")
+        size = self._sim_state().size
+        if np.asarray(state).shape != (size,):
+            raise LatentnnError(
+                f"a {self.task} state has {size} values, got shape {list(np.shape(state))}: "
+                "it was recorded in another task (or with another robot)"
+            )
+
     def _observe(self) -> np.ndarray:
         frames = self._render_cameras()
         size = (self.image_size, self.image_size, 3)

@@ -424,10 +424,9 @@ class PointMazeEnv(PixelTaskEnv):
 
     # ---- PixelTaskEnv hooks -------------------------------------------------
     def _reset_sim(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
-        if "state" in options:  # a recorded _sim_state: pos, vel, goal
-            state = np.asarray(options["state"], dtype=np.float64)
+        if "state" in options:  # a recorded _sim_state: pos, vel, goal (no wall check: the
+            state = np.asarray(options["state"], dtype=np.float64)  # sim recorded it)
             self._point.data.time = 0.0
-            self._set_ball(state[:2])
             self._point.set_state(state[:2], state[2:4])
             return
         if "d4rl_pos" in options:

@@ -162,6 +162,10 @@ class RobosuiteTaskEnv(PixelTaskEnv):
             horizon=_HORIZON,
             # a soft reset reuses the compiled model and GL context (ms, not s)
             hard_reset=False,
+            # what robosuite draws once, when it builds the model (Lift's cube size, in
+            # 0.020-0.022 m) is then the same in every env of a task; every episode's
+            # draws come from the env's own reset seed (_reset_sim)
+            seed=0,
         )
         kwargs.update(cls.robosuite_defaults)
         kwargs.update(overrides or {})
@@ -207,17 +211,29 @@ class RobosuiteTaskEnv(PixelTaskEnv):
         seed = int(rng.integers(2**63))
         self._env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         self._obs = self._env.reset()
-        if "state" in options:  # a recorded _sim_state (MuJoCo's flattened time, qpos, qvel)
-            state = np.asarray(options["state"], dtype=np.float64)
-            sim = self._env.sim
-            if state.shape != sim.get_state().flatten().shape:
-                raise LatentnnError(
-                    f"a {self.task} state has {sim.get_state().flatten().size} values, got "
-                    f"{state.size}: the demos were recorded with another robot or task"
-                )
-            sim.set_state_from_flattened(state)
-            sim.forward()
-            self._obs = self._env._get_observations(force_update=True)
+        if "state" in options:
+            self._restore(np.asarray(options["state"], dtype=np.float64))
+
+    def _restore(self, state: np.ndarray) -> None:
+        """Put the sim in a recorded _sim_state (MuJoCo's flattened time, qpos, qvel) right
+        after a reset. What the reset drew that the state does not hold (e.g. Door's
+        frame pose, a model property) stays as drawn: reset with the recording's seed."""
+        sim = self._env.sim
+        if np.array_equal(sim.get_state().flatten(), state):
+            return  # the reset (with the recording's seed) drew it: nothing to redo
+        sim.set_state_from_flattened(state)
+        sim.forward()
+        # the controllers' references (goal, nullspace joints) were set at the reset pose
+        for robot in self._env.robots:
+            for controller in robot.composite_controller.part_controllers.values():
+                controller.update(force=True)
+                controller.update_initial_joints(controller.joint_pos)
+                controller.reset_goal()
+        # restart the observables' sampling timers as a reset leaves them, so that the
+        # frames of the steps that follow are sampled at the substeps they were recorded at
+        for observable in self._env._observables.values():
+            observable.reset()
+        self._obs = self._env._get_observations(force_update=True)
 
     def _apply_action(self, action: np.ndarray) -> None:
         self._obs, _, _, _ = self._env.step(action.astype(np.float64))

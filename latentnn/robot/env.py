@@ -149,7 +149,7 @@ class RobotEnv(PixelTaskEnv):
 
     # ---- gymnasium API -------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        self._begin_episode(seed)
+        self._begin_episode(seed, options)
         end = time.monotonic() + self.cfg.reset_timeout_s + self.cfg.connect_timeout_s
         last: Exception | None = None
         while time.monotonic() < end:
