@@ -95,14 +95,18 @@ def test_demo_files_keep_each_demos_reset_seed(tmp_path):
     assert [r.seeded for r in check_demos(path)] == [False, True]
 
 
-def test_wrong_state_and_a_robot_file_are_one_clear_error(tmp_path):
+def test_wrong_state_and_a_robot_file_are_one_clear_error(tmp_path, monkeypatch):
     env = make_env("fake", image_size=32)
     with pytest.raises(LatentnnError, match=r"a fake state has 4 values, got shape \[6\]"):
         env.reset(options={"state": np.zeros(6)})
     path, _ = _demo_file(tmp_path, "fake", 1)
     with h5py.File(path, "r+") as f:  # the same file, as if recorded on a robot
         f["data"].attrs["latentnn_env_args"] = '{"env_name": "robot", "env_kwargs": {}}'
-    # refused before an env (here: a robot connection) is built
+
+    def no_env(*args, **kwargs):
+        raise AssertionError("an env was built for a task that cannot restore")
+
+    monkeypatch.setattr("latentnn.demos.check.make_env", no_env)  # refused before building
     with pytest.raises(LatentnnError, match="task robot cannot start from a recorded state"):
         check_demos(path)
 
@@ -120,10 +124,13 @@ def test_robosuite_demos_replay_from_their_seed_and_state(tmp_path, task):
     # reset with its seed, the demo replays bit for bit
     assert result.pixel_error == 0.0 and result.state_error == 0.0
     env = make_env(task, image_size=32)
-    obs, info = env.reset(seed=5, options={"state": episodes[0].states[0]})
+    obs, info = env.reset(seed=episodes[0].seed, options={"state": episodes[0].states[0]})
     assert np.array_equal(obs, episodes[0].obs[0])
     assert np.array_equal(info["state"], episodes[0].states[0])
-    if task == "door":  # without its seed, the frame stands elsewhere: the replay drifts
-        unseeded = dataclasses.replace(episodes[0], seed=None)
-        assert replay_demo(env, unseeded).state_error > 1e-2
+    unseeded = replay_demo(env, dataclasses.replace(episodes[0], seed=None))
     env.close()
+    if task == "door":  # without its seed, the frame stands elsewhere: the replay drifts
+        assert unseeded.state_error > 1e-2
+    else:  # Lift's reset draws nothing the state lacks: restoring the arm's controller
+        # and the observables' timers makes even an unseeded replay all but exact
+        assert unseeded.ok and unseeded.state_error < 1e-4 and unseeded.pixel_error < 0.01

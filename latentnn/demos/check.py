@@ -93,7 +93,7 @@ def check_demos(path: str | os.PathLike, max_demos: int | None = None) -> list[D
         raise LatentnnError(
             f"{path} was not written by latentnn: its env cannot be rebuilt for a replay"
         )
-    if not task_class(meta["task"]).restores_state:  # before building it (a robot connects)
+    if not task_class(meta["task"]).restores_state:  # refused before an env is built
         raise LatentnnError(f"task {meta['task']} cannot start from a recorded state")
     env = make_env(meta["task"], image_size=meta["image_size"], **meta["env_kwargs"])
     try:

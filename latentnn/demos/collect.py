@@ -43,7 +43,7 @@ def rollout(
         rewards=np.asarray(rewards, dtype=np.float32),
         terminated=np.asarray(terminated, dtype=bool),
         states=np.stack(states).astype(np.float64),
-        seed=int(seed),
+        seed=None if seed is None else int(seed),
     )
 
 

@@ -19,7 +19,9 @@ robomimic keeps ``T`` rows of ``states``; we add ``next_states`` (mirroring
 ``{"env_name": task, "type": "latentnn", "env_kwargs": {...}}``: the env is rebuilt with
 ``latentnn.envs.make_env(env_name, **env_kwargs)``. ``env_args`` is robomimic's for the
 robosuite tasks (env type 1, robosuite's env name and the kwargs our task passes it:
-``robosuite_tasks.robomimic_env_args``), so robomimic's env utilities rebuild the env;
+``robosuite_tasks.robomimic_env_args``, including ``seed: 0``, which fixes what robosuite
+draws when it builds the model, such as Lift's cube size), so robomimic's env utilities
+rebuild the env;
 for the other tasks it repeats ``latentnn_env_args`` (files written before
 ``latentnn_env_args`` existed have only that).
 
