@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from latentnn.demos.collect import rollout
 from latentnn.demos.episode import Episode
 from latentnn.demos.io import load_demos
 from latentnn.envs import make_env, task_class
@@ -58,29 +59,28 @@ def replay_demo(env: PixelTaskEnv, episode: Episode, index: int = 0) -> DemoRepl
     its recorded seed (``index`` when the file has none); stops where the env ends the
     episode (terminated or truncated) or the actions run out."""
     seed = index if episode.seed is None else episode.seed
-    env.reset(seed=seed, options={"state": episode.states[0]})
-    replayed = None
-    mismatches, pixel, state_err, steps = 0, 0.0, 0.0, 0
-    for t, action in enumerate(episode.actions):
-        obs, reward, terminated, truncated, info = env.step(action)
-        steps = t + 1
-        mismatches += int(not np.isclose(reward, episode.rewards[t]))
-        pixel += float(np.abs(obs.astype(np.int16) - episode.obs[t + 1]).mean())
-        state_err = max(state_err, float(np.abs(info["state"] - episode.states[t + 1]).max()))
-        if info["success"] and replayed is None:
-            replayed = steps
-        if terminated or truncated:
-            break
+    actions = iter(episode.actions)
+    replay = rollout(
+        env,
+        lambda obs, info: next(actions),
+        seed,
+        options={"state": episode.states[0]},
+        max_steps=episode.length,
+    )
+    n = replay.length  # >= 1; fewer than recorded if the env ended the episode sooner
+    reached = np.flatnonzero(replay.terminated)
     marked = np.flatnonzero(episode.terminated)
+    rewards_differ = int((~np.isclose(replay.rewards, episode.rewards[:n])).sum())
+    frames = np.abs(replay.obs[1:].astype(np.int16) - episode.obs[1 : n + 1])
     return DemoReplay(
         demo=index,
         seeded=episode.seed is not None,
         steps=episode.length,
         recorded_success=int(marked[0]) + 1 if marked.size else None,
-        replayed_success=replayed,
-        reward_mismatches=mismatches + (episode.length - steps),  # steps never replayed
-        pixel_error=pixel / max(steps, 1),
-        state_error=state_err,
+        replayed_success=int(reached[0]) + 1 if reached.size else None,
+        reward_mismatches=rewards_differ + episode.length - n,  # steps never replayed count
+        pixel_error=float(frames.mean()),
+        state_error=float(np.abs(replay.states[1:] - episode.states[1 : n + 1]).max()),
     )
 
 
@@ -93,8 +93,7 @@ def check_demos(path: str | os.PathLike, max_demos: int | None = None) -> list[D
         raise LatentnnError(
             f"{path} was not written by latentnn: its env cannot be rebuilt for a replay"
         )
-    if not task_class(meta["task"]).restores_state:  # refused before an env is built
-        raise LatentnnError(f"task {meta['task']} cannot start from a recorded state")
+    task_class(meta["task"]).check_restores_state()  # before an env is built
     env = make_env(meta["task"], image_size=meta["image_size"], **meta["env_kwargs"])
     try:
         return [replay_demo(env, ep, i) for i, ep in enumerate(episodes[:max_demos])]

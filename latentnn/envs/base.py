@@ -183,10 +183,16 @@ class PixelTaskEnv(gym.Env):
         return enlarge(frames, size)
 
     # ---- helpers ----------------------------------------------------------
+    @classmethod
+    def check_restores_state(cls) -> None:
+        """Refuse, in one line, a task that cannot start from a recorded state (callable
+        on the class, before an env, or a robot connection, is built)."""
+        if not cls.restores_state:
+            raise LatentnnError(f"task {cls.task} cannot start from a recorded state")
+
     def _check_state(self, state) -> None:
         """Refuse a recorded state this task cannot start from, in one line."""
-        if not self.restores_state:
-            raise LatentnnError(f"task {self.task} cannot start from a recorded state")
+        self.check_restores_state()
         size = self._sim_state().size
         if np.asarray(state).shape != (size,):
             raise LatentnnError(

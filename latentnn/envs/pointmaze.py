@@ -424,9 +424,10 @@ class PointMazeEnv(PixelTaskEnv):
 
     # ---- PixelTaskEnv hooks -------------------------------------------------
     def _reset_sim(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
-        if "state" in options:  # a recorded _sim_state: pos, vel, goal (no wall check: the
-            state = np.asarray(options["state"], dtype=np.float64)  # sim recorded it)
-            self._point.data.time = 0.0
+        self._point.data.time = 0.0
+        if "state" in options:
+            # a recorded _sim_state (pos, vel, goal); no wall check: the sim recorded it
+            state = np.asarray(options["state"], dtype=np.float64)
             self._point.set_state(state[:2], state[2:4])
             return
         if "d4rl_pos" in options:
@@ -437,7 +438,6 @@ class PointMazeEnv(PixelTaskEnv):
             xy = cell_to_xy(*self.start_cell, maze=self.maze_map) + (
                 rng.uniform(-1, 1, 2) * self.start_noise
             )
-        self._point.data.time = 0.0
         self._set_ball(xy)
 
     def _apply_action(self, action: np.ndarray) -> None:
