@@ -36,17 +36,18 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=12)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--preset", default="paper", help="the preset whose update is timed")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     dev = torch.device("cpu")
     names = [v for v in args.variants.split(",") if v]
-    cfg = make_config("paper", {"env.task": "fake"})
+    cfg = make_config(args.preset, {"env.task": "fake"})
     batches = [
         random_batch(cfg.replay.batch_size, cfg.env.image_size, dev, seed=k) for k in range(4)
     ]
     agents, first_s = {}, {}
     for name in names:
-        agents[name] = sac_agent("paper", dev, fast=True, overrides=VARIANTS[name])
+        agents[name] = sac_agent(args.preset, dev, fast=True, overrides=VARIANTS[name])
         t0 = time.perf_counter()
         agents[name].update(batches[0], 0)  # a compiled agent compiles here
         first_s[name] = time.perf_counter() - t0
@@ -60,7 +61,9 @@ def main() -> None:
                 agents[name].update(batches[(turn * 2 + i) % 4], 3 + turn * 2 + i)
                 times[name].append(1000 * (time.perf_counter() - t))
     base = agents[names[0]]
-    print(f"{args.threads} threads, {args.repeats} timed updates per variant, interleaved")
+    print(
+        f"{args.preset} preset, {args.threads} threads, {args.repeats} timed updates per variant, interleaved"
+    )
     print("| variant | first update s | median ms | min | max | max critic weight diff |")
     print("|---|---|---|---|---|---|")
     for name, ts in times.items():
