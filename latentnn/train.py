@@ -27,6 +27,18 @@ from latentnn.replay import ReplayBuffer
 
 EVAL_SEED_BASE = 1_000_000
 RELEASE_EVAL_SEED_BASE = 5_000_000  # release-protocol evals: other start states
+HIGH_TRAIN_SEED_BASE = 1_000_000_000  # training resets of run seeds >= 10 (below)
+
+
+def train_reset_seed(seed: int, episode: int) -> int:
+    """The env seed of training episode ``episode`` of run seed ``seed``.
+
+    Run seeds 0-9 keep ``seed * 100_003 + episode`` (under the eval bases for any run of
+    fewer than 100k episodes); larger run seeds start at ``HIGH_TRAIN_SEED_BASE``, so that
+    their training episodes never replay an evaluation's start states (seed 10 alone
+    would otherwise reach EVAL_SEED_BASE + 1000 at its 970th episode)."""
+    base = seed * 100_003
+    return base + episode if seed < 10 else HIGH_TRAIN_SEED_BASE + base + episode
 
 
 class Agent(Protocol):
@@ -349,8 +361,7 @@ class Trainer:
         self._acc["train/success"].append(float(success))
 
     def _start_episode(self) -> np.ndarray:
-        seed = self.cfg.train.seed * 100_003 + self.counters.episode
-        obs, _ = self.env.reset(seed=seed)
+        obs, _ = self.env.reset(seed=train_reset_seed(self.cfg.train.seed, self.counters.episode))
         self.agent.begin_episode()
         self.buffer.start_episode(obs)
         return obs

@@ -449,3 +449,16 @@ def test_an_averaged_eval_abandoned_on_stop_records_neither(tmp_path, fake_demos
     assert trainer.counters.num_evals == 1
     for ns in ("eval", "eval_average"):
         assert len(read_csv(tmp_path / "run" / f"{ns}.csv")) == 1
+
+
+def test_training_reset_seeds_never_replay_an_evaluation_start():
+    from latentnn.train import EVAL_SEED_BASE, RELEASE_EVAL_SEED_BASE, train_reset_seed
+
+    assert train_reset_seed(0, 5) == 5 and train_reset_seed(9, 7) == 9 * 100_003 + 7  # as before
+    evals = set(range(EVAL_SEED_BASE, EVAL_SEED_BASE + 1000 * 2000, 1000))  # 2000 evals
+    evals |= set(range(RELEASE_EVAL_SEED_BASE, RELEASE_EVAL_SEED_BASE + 1000 * 2000, 1000))
+    eval_seeds = {s + i for s in evals for i in range(20)}  # 20 episodes each
+    train = {train_reset_seed(s, e) for s in range(100) for e in range(20_000)}
+    assert len(train) == 100 * 20_000  # no two training episodes share a start
+    assert not train & eval_seeds
+    assert max(train) < 2**32  # still a valid seed for a legacy numpy generator

@@ -129,6 +129,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
         episode_success,
         evaluate,
         release_eval_due,
+        train_reset_seed,
     )
 
     cfg, t_cfg = spec.cfg, spec.cfg.train
@@ -145,7 +146,7 @@ def _act(spec: ActorSpec, ch: Channels, send: _Sender) -> None:
     release_evals = spec.start_release_evals
 
     def reset() -> np.ndarray:
-        obs, _ = env.reset(seed=t_cfg.seed * 100_003 + episode)
+        obs, _ = env.reset(seed=train_reset_seed(t_cfg.seed, episode))
         agent.begin_episode()
         send(("reset", obs))
         return obs
