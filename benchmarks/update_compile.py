@@ -62,7 +62,8 @@ def main() -> None:
                 times[name].append(1000 * (time.perf_counter() - t))
     base = agents[names[0]]
     print(
-        f"{args.preset} preset, {args.threads} threads, {args.repeats} timed updates per variant, interleaved"
+        f"{args.preset} preset, {args.threads} threads, {args.repeats} timed updates per "
+        "variant, interleaved"
     )
     print("| variant | first update s | median ms | min | max | max critic weight diff |")
     print("|---|---|---|---|---|---|")
