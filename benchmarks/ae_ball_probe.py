@@ -126,6 +126,13 @@ def main() -> None:
         action="store_true",
         help="the mean image subtracted at the input and added to the output (the ball alone)",
     )
+    p.add_argument(
+        "--fg-weight",
+        type=float,
+        default=0.0,
+        help="K: each pixel's squared error weighted by 1 + K x its distance from the data's "
+        "median image (summed over channels): the moving ball's pixels count K-fold more",
+    )
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--updates", type=int, default=3000)
     p.add_argument("--every", type=int, default=250)
@@ -158,7 +165,8 @@ def main() -> None:
     start = time.perf_counter()
     for u in range(1, args.updates + 1):
         x = frames[rng.integers(0, len(frames), args.batch)].float() / 255
-        loss = (dec(enc(x - mean)) + mean - x).pow(2).sum((1, 2, 3)).mean()
+        weight = 1 + args.fg_weight * (x - median).abs().sum(1, keepdim=True)
+        loss = (weight * (dec(enc(x - mean)) + mean - x).pow(2)).sum((1, 2, 3)).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

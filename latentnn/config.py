@@ -385,6 +385,12 @@ class LatentConfig:
     """The encoder sees, and the decoder predicts, the difference from the mean training
     image (measured once, before the first update): a small moving object over a static
     scene (the PointMaze ball) is then the whole signal."""
+    fg_weight: float = 0.0
+    """K > 0: each pixel's squared reconstruction error is weighted by 1 + K x its
+    distance from the mean training image (|o - mean| summed over the pixel's 3 colour
+    channels): what moves over a static scene (the PointMaze ball, ~0.5% of the pixels)
+    counts ~K-fold. The stop rule's MSE stays unweighted. 0 = off (the paper's plain
+    Gaussian likelihood). ``benchmarks/results/latent_levers/README.md``."""
     mean_batchnorm: float = 0.0
     """> 0: BN-VAE, the encoder means pass a BatchNorm (no affine) times this scale
     gamma, which bounds the prior KL below by latent_dim * gamma^2 / 2 (0 = off)."""
@@ -790,8 +796,8 @@ def validate(cfg: Config) -> None:
         raise LatentnnError(
             f"latent.decoder must be upsample or broadcast, got {cfg.latent.decoder!r}"
         )
-    if cfg.latent.cov_noise < 0 or cfg.latent.stop_mse < 0:
-        raise LatentnnError("latent.cov_noise and latent.stop_mse must be >= 0")
+    if cfg.latent.cov_noise < 0 or cfg.latent.stop_mse < 0 or cfg.latent.fg_weight < 0:
+        raise LatentnnError("latent.cov_noise, latent.stop_mse and latent.fg_weight must be >= 0")
     if cfg.train.release_eval_every < 0 or cfg.train.release_eval_episodes < 1:
         raise LatentnnError(
             "train.release_eval_every must be >= 0 and train.release_eval_episodes >= 1, got "

@@ -207,6 +207,42 @@ def test_mean_image_is_set_once_and_offsets_the_output():
     assert "image_mean" in model.state_dict()
 
 
+def test_fg_weight_counts_what_differs_from_the_mean_image_k_fold():
+    cfg = make_config("debug", {"env.task": "fake", "latent.fg_weight": 10.0}).latent
+    model = LatentModel(cfg, (6, 16, 16), crop_size=16, action_dim=7)
+    model.image_mean.fill_(0.5)
+    target = torch.full((1, 6, 16, 16), 0.5)
+    target[0, 0:3, 2, 3] = torch.tensor([0.5, 1.0, 0.5])  # a "ball" pixel in camera 1
+    w = model.pixel_weights(target)
+    assert w.shape == target.shape
+    assert torch.all(w[0, 0:3, 2, 3] == 6.0)  # 1 + 10 x 0.5, on all 3 colour channels
+    assert torch.all(w[0, 3:6, 2, 3] == 1.0)  # the other camera's pixel is background
+    assert float(w.sum()) == 6 * 256 + 3 * 5.0
+    # the NLL weights that pixel's error 6-fold; the reported MSE stays unweighted
+    pred = target.clone()
+    pred[0, 1, 2, 3] = 0.5  # misses the ball's green by 0.5
+    nll, mse = model._recon_nll(pred, target)
+    assert float(nll) == pytest.approx(0.5 * 6.0 * 0.25)
+    assert mse == pytest.approx(0.25 / (6 * 256))
+    off = LatentModel(make_config("debug", {"env.task": "fake"}).latent, (6, 16, 16), 16, 7)
+    assert off.pixel_weights(target) is None
+    assert float(off._recon_nll(pred, target)[0]) == pytest.approx(0.5 * 0.25)
+    with pytest.raises(LatentnnError, match="fg_weight"):
+        make_config("debug", {"latent.fg_weight": -1})
+
+
+def test_fg_weight_sets_the_mean_image_before_the_first_update():
+    cfg = make_config(
+        "debug", {"env.task": "fake", "latent.fg_weight": 5.0, "latent.max_updates": 2}
+    ).latent
+    torch.manual_seed(0)
+    model = LatentModel(cfg, (3, 16, 16), crop_size=16, action_dim=7)
+    ModelTrainer(model, cfg, channels_last=False).fit(small_buffer(16), np.random.default_rng(0))
+    assert float(model.image_mean.abs().sum()) > 0
+    z = torch.zeros(2, cfg.latent_dim)  # the mean offsets the output only with mean_image
+    torch.testing.assert_close(model.decode(z), model.decoder(z))
+
+
 def test_kl_free_nats_and_warmup_scale_the_prior_term():
     base = make_config("debug", {"env.task": "fake"}).latent
     torch.manual_seed(0)

@@ -397,12 +397,28 @@ class LatentModel(nn.Module):
         return torch.cat(out)
 
     # ---- training loss ----------------------------------------------------------
+    def pixel_weights(self, target: torch.Tensor) -> torch.Tensor | None:
+        """``cfg.fg_weight``'s per-pixel weights [B, C, H, W] for target images [B, C, H, W]
+        in [0, 1]: 1 + K x |target - mean image| summed over each camera's 3 colour
+        channels (the same weight on the 3); None when the weighting is off."""
+        k = self.cfg.fg_weight
+        if k <= 0:
+            return None
+        b, c, h, w = target.shape
+        group = 3 if c % 3 == 0 else 1
+        dev = (target - self.image_mean).abs().view(b, c // group, group, h, w).sum(2, True)
+        return (1 + k * dev).expand(-1, -1, group, -1, -1).reshape(b, c, h, w)
+
     def _recon_nll(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, float]:
         """(Gaussian NLL (0.5 log 2 pi dropped) summed per image [B], mean squared error
-        per pixel over the batch)."""
+        per pixel over the batch). With ``cfg.fg_weight`` the NLL's squared errors are
+        weighted (``pixel_weights``); the MSE is not."""
         log_std = self.decoder_log_std
-        sq = (pred.float() - target).pow(2).flatten(1).sum(-1)
-        nll = 0.5 * torch.exp(-2 * log_std) * sq
+        err = (pred.float() - target).pow(2)
+        sq = err.flatten(1).sum(-1)
+        weights = self.pixel_weights(target)
+        weighted = sq if weights is None else (weights * err).flatten(1).sum(-1)
+        nll = 0.5 * torch.exp(-2 * log_std) * weighted
         if self.learn_std:
             nll = nll + target[0].numel() * log_std
         return nll, float(sq.detach().mean()) / target[0].numel()

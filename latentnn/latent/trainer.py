@@ -158,7 +158,7 @@ class ModelTrainer:
         cfg = self.cfg
         start = time.perf_counter()
         train_slots, val_slots = self.split(buffer, rng)
-        if cfg.mean_image and self.total_updates == 0:
+        if (cfg.mean_image or cfg.fg_weight > 0) and self.total_updates == 0:
             # once, before the first update (later phases keep it: the decoder has
             # learned relative to it); from at most 2048 training frames
             pick = train_slots[rng.permutation(len(train_slots))[:2048]]
