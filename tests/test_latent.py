@@ -502,8 +502,10 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
     monkeypatch.setattr(dt, "make_policy", lambda env, rng: FakeGoalPolicy(rng))
     monkeypatch.setattr(dt, "random_reset_options", lambda env, rng: {})
     out = tmp_path / "table.csv"
+    seen = []  # the seeds the mazes are built with
     rows = dt.distance_table(
         seeds=2,
+        first_seed=3,
         image_size=32,
         out_csv=out,
         preset="debug",
@@ -512,12 +514,13 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
         random_len=8,
         num_scripted=2,
         num_pairs=12,
-        make_env_fn=lambda size, seed: FakeMaze(image_size=size, seed=seed),
+        make_env_fn=lambda size, seed: seen.append(seed) or FakeMaze(image_size=size, seed=seed),
         # a tiny, briefly trained unit-variance model can collapse to one latent
         overrides={"latent.decoder_std": 0.1},
         log=None,
     )
     by = {r["metric"]: r for r in rows}
+    assert set(seen) == {3, 4}  # seeds first_seed .. first_seed + seeds - 1
     assert list(by) == ["ground_truth", "geodesic", "pixel", "vae", "adm"]
     assert by["ground_truth"]["d_ab"] == pytest.approx(0.5)
     assert by["ground_truth"]["d_ac"] == pytest.approx(2.0)

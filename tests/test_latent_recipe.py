@@ -281,6 +281,7 @@ def test_kl_free_nats_and_warmup_scale_the_prior_term():
         (["--states", "0.8,0.8"], "three 'x,y' positions"),
         (["--max-updates", "0"], "--max-updates must be >= 1, got 0"),
         (["--set", "lr=1e-3"], "--set takes latent.KEY=VALUE"),
+        (["--first-seed", "-1"], "first_seed >= 0"),
     ],
 )
 def test_distance_table_cli_refuses_bad_input_in_one_line(args, message, capsys, tmp_path):

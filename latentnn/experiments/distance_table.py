@@ -285,9 +285,10 @@ def distance_table(
     geodesic_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     log: Callable[[str], None] | None = print,
     progress: bool = False,
+    first_seed: int = 0,
 ) -> list[dict[str, Any]]:
-    """Rows (means over seeds), one per metric in ``METRICS``; also written to
-    ``out_csv`` if given. Columns: ``COLUMNS``.
+    """Rows (means over seeds ``first_seed`` .. ``first_seed + seeds - 1``), one per
+    metric in ``METRICS``; also written to ``out_csv`` if given. Columns: ``COLUMNS``.
 
     ``overrides`` are ``latent.*`` config overrides for both models (e.g. widths),
     applied over ``preset`` and ``recipe``. ``cameras``: "top" keeps camera 0 (the
@@ -299,8 +300,8 @@ def distance_table(
         raise LatentnnError(f"cameras must be 'top' or 'both', got {cameras!r}")
     if max_updates < 1:
         raise LatentnnError(f"the update budget must be >= 1, got {max_updates}")
-    if min(seeds, num_scripted + num_random) < 1 or min(num_pairs, random_len) < 0:
-        raise LatentnnError("need seeds >= 1, some transitions, and num_pairs >= 0")
+    if min(seeds, num_scripted + num_random) < 1 or min(num_pairs, random_len, first_seed) < 0:
+        raise LatentnnError("need seeds >= 1, some transitions, num_pairs >= 0 and first_seed >= 0")
     states = states or STATES
     if geodesic_fn is None:
         from gymnasium_robotics.envs.maze.maps import U_MAZE
@@ -316,7 +317,7 @@ def distance_table(
     spread: dict[str, list[float]] = {m: [] for m in METRICS}
     rho: dict[str, list[float]] = {m: [] for m in METRICS}
     updates: dict[str, list[float]] = {m: [] for m in METRICS}
-    for seed in range(seeds):
+    for seed in range(first_seed, first_seed + seeds):
         t0 = time.perf_counter()
         cfg = make_config(
             preset,
@@ -460,6 +461,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--first-seed", type=int, default=0, help="seeds FIRST.. (one seed per process)")
     # 72 px: pixel L2 of the top view 3.86 / 4.08, closest to the paper's 4.10 / 4.18
     # (64 px: 3.48 / 3.68; 80 px: 4.33 / 4.59)
     p.add_argument("--image-size", type=int, default=72)
@@ -505,6 +507,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         states=states,
         overrides=overrides,
         progress=True,
+        first_seed=args.first_seed,
     )
     print(format_table(rows))
     return 0
