@@ -25,9 +25,9 @@ KINDS = (  # first match wins
     ("convolution", ("convolution", "conv2d")),
     ("group norm", ("group_norm",)),
     ("ReLU", ("relu", "clamp_min", "threshold_backward")),
-    ("copies and casts", ("copy_", "_to_copy", "cat", "clone")),
+    ("copies and casts", ("copy_", "_to_copy", "aten::cat", "clone")),
     ("linear layers", ("::mm", "addmm", "bmm", "linear")),
-    ("optimiser", ("adam", "lerp", "zero_grad")),
+    ("optimiser", ("adam", "lerp", "zero_grad", "_foreach")),
     ("compiled kernels", ("compiled", "inductor", "graph_")),
 )
 
@@ -49,7 +49,9 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     dev = torch.device("cpu")
-    overrides = dict(s.split("=", 1) for s in args.set)
+    if any("=" not in kv for kv in args.set):
+        ap.error("--set takes FIELD=VALUE")
+    overrides = dict(kv.split("=", 1) for kv in args.set)
     cfg = make_config(args.preset, {"env.task": "fake", **overrides})
     batch = random_batch(cfg.replay.batch_size, cfg.env.image_size, dev, seed=0)
     agent = sac_agent(args.preset, dev, fast=True, overrides=overrides)

@@ -9,6 +9,7 @@ is validated before a run starts and saved to the run folder.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -389,8 +390,10 @@ class LatentConfig:
     """K > 0: each pixel's squared reconstruction error is weighted by 1 + K x its
     distance from the mean training image (|o - mean| summed over the pixel's 3 colour
     channels): what moves over a static scene (the PointMaze ball, ~0.5% of the pixels)
-    counts ~K-fold. The stop rule's MSE stays unweighted. 0 = off (the paper's plain
-    Gaussian likelihood). ``benchmarks/results/latent_levers/README.md``."""
+    counts ~K-fold. The stop rule's MSE stays unweighted (the weighted optimum trades
+    background error for foreground, so a ``stop_mse`` rule may then never fire). Images
+    whose channel count is not a multiple of 3 get one weight per channel. 0 = off (the
+    paper's plain Gaussian likelihood). ``benchmarks/results/latent_levers/README.md``."""
     mean_batchnorm: float = 0.0
     """> 0: BN-VAE, the encoder means pass a BatchNorm (no affine) times this scale
     gamma, which bounds the prior KL below by latent_dim * gamma^2 / 2 (0 = off)."""
@@ -796,8 +799,11 @@ def validate(cfg: Config) -> None:
         raise LatentnnError(
             f"latent.decoder must be upsample or broadcast, got {cfg.latent.decoder!r}"
         )
-    if cfg.latent.cov_noise < 0 or cfg.latent.stop_mse < 0 or cfg.latent.fg_weight < 0:
-        raise LatentnnError("latent.cov_noise, latent.stop_mse and latent.fg_weight must be >= 0")
+    lat = cfg.latent
+    if not all(math.isfinite(v) and v >= 0 for v in (lat.cov_noise, lat.stop_mse, lat.fg_weight)):
+        raise LatentnnError(
+            "latent.cov_noise, latent.stop_mse and latent.fg_weight must be finite and >= 0"
+        )
     if cfg.train.release_eval_every < 0 or cfg.train.release_eval_episodes < 1:
         raise LatentnnError(
             "train.release_eval_every must be >= 0 and train.release_eval_episodes >= 1, got "

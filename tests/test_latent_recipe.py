@@ -227,8 +227,9 @@ def test_fg_weight_counts_what_differs_from_the_mean_image_k_fold():
     off = LatentModel(make_config("debug", {"env.task": "fake"}).latent, (6, 16, 16), 16, 7)
     assert off.pixel_weights(target) is None
     assert float(off._recon_nll(pred, target)[0]) == pytest.approx(0.5 * 0.25)
-    with pytest.raises(LatentnnError, match="fg_weight"):
-        make_config("debug", {"latent.fg_weight": -1})
+    for bad in (-1, "nan", "inf"):
+        with pytest.raises(LatentnnError, match="fg_weight must be finite and >= 0"):
+            make_config("debug", {"latent.fg_weight": bad})
 
 
 def test_fg_weight_sets_the_mean_image_before_the_first_update():
@@ -237,8 +238,12 @@ def test_fg_weight_sets_the_mean_image_before_the_first_update():
     ).latent
     torch.manual_seed(0)
     model = LatentModel(cfg, (3, 16, 16), crop_size=16, action_dim=7)
-    ModelTrainer(model, cfg, channels_last=False).fit(small_buffer(16), np.random.default_rng(0))
-    assert float(model.image_mean.abs().sum()) > 0
+    buf = small_buffer(16)
+    trainer = ModelTrainer(model, cfg, channels_last=False)
+    trainer.fit(buf, np.random.default_rng(0))
+    train_slots, _ = trainer.split(buf, np.random.default_rng(0))
+    want = buf.gather(np.sort(train_slots)).obs.float().mean(0) / 255  # the training frames'
+    torch.testing.assert_close(model.image_mean, want)
     z = torch.zeros(2, cfg.latent_dim)  # the mean offsets the output only with mean_image
     torch.testing.assert_close(model.decode(z), model.decoder(z))
 
