@@ -29,6 +29,7 @@ from latentnn.explore import ExplorationReward
 from latentnn.latent.metric import DemoIndex
 from latentnn.latent.model import LatentModel
 from latentnn.replay import Batch
+from latentnn.runtime import cpu_autocast_dtype
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -110,7 +111,7 @@ def main() -> None:
             crop,
             value_bounds(cfg),
             torch.device("cpu"),
-            autocast_dtype=torch.bfloat16,
+            autocast_dtype=cpu_autocast_dtype(),
             channels_last=True,
         )
         sac = timeit(lambda: agent.update(batch, 0), max(5, args.repeats // 3))

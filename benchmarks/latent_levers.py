@@ -36,6 +36,7 @@ from latentnn.config import LatentConfig, make_config
 from latentnn.experiments import distance_table as dt
 from latentnn.latent.model import LatentModel
 from latentnn.latent.trainer import ModelTrainer
+from latentnn.runtime import cpu_autocast_dtype
 
 
 def load_data(args) -> tuple:
@@ -78,7 +79,9 @@ def main() -> None:
     p.add_argument("--num-pairs", type=int, default=300)
     p.add_argument("--recipe", default="release")
     p.add_argument("--vae", action="store_true", help="plain VAE (no dynamics terms)")
-    p.add_argument("--fp32", action="store_true", help="no bf16 autocast")
+    p.add_argument(
+        "--fp32", action="store_true", help="no bf16 autocast (off anyway without native bf16)"
+    )
     p.add_argument("--data-dir", type=Path, default=Path("/tmp/latentnn_levers"))
     p.add_argument("--out", type=Path, default=None, help="CSV of the measurements")
     p.add_argument("--set", action="append", default=[], help="latent.KEY=VALUE (repeatable)")
@@ -107,9 +110,9 @@ def main() -> None:
     torch.manual_seed(args.seed)
     size = args.image_size
     model = LatentModel(cfg, (3, size, size), crop_size=size)
-    autocast = None if args.fp32 else torch.bfloat16
-    trainer = ModelTrainer(model, cfg, "cpu", autocast_dtype=autocast)
-    if cfg.mean_image:  # as ModelTrainer.fit does before its first update
+    autocast = None if args.fp32 else cpu_autocast_dtype()
+    trainer = ModelTrainer(model, cfg, "cpu", autocast_dtype=autocast, channels_last=True)
+    if cfg.mean_image or cfg.fg_weight > 0:  # as ModelTrainer.fit does before its first update
         model.set_image_mean(buf.gather(np.sort(rng_pick(slots, args.seed))).obs)
     name = ("vae " if args.vae else "adm ") + ("fp32 " if args.fp32 else "") + " ".join(args.set)
     print(f"{name}: {len(slots)} transitions, data in {time.perf_counter() - t0:.0f} s", flush=True)

@@ -497,7 +497,8 @@ class TrainConfig:
     device: str = "auto"
     """auto (cuda if available), cpu or cuda."""
     fast_cpu: bool = True
-    """On CPU: channels_last + bf16 autocast where the CPU supports bf16."""
+    """On CPU: channels_last, and bf16 autocast where the CPU computes bf16 natively
+    (AVX-512 BF16 / AMX; emulated bf16 is slower than fp32)."""
     num_threads: int = 0
     """torch threads; 0 = number of cores (async: the learner's, 0 = cores - 1; the actor
     uses one)."""

@@ -43,9 +43,17 @@ def make_runtime(cfg: TrainConfig) -> Runtime:
         dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() and cfg.fast_cpu else None
         return Runtime(torch.device("cuda"), dtype, cfg.fast_cpu)
     torch.set_num_threads(cfg.num_threads or len(os.sched_getaffinity(0)))
-    # bf16 on a CPU without native support is emulated and slower than fp32
-    fast = cfg.fast_cpu and cpu_supports_bf16()
-    return Runtime(torch.device("cpu"), torch.bfloat16 if fast else None, fast)
+    return Runtime(torch.device("cpu"), cpu_autocast_dtype(cfg.fast_cpu), cfg.fast_cpu)
+
+
+def cpu_autocast_dtype(fast: bool = True) -> torch.dtype | None:
+    """bf16 where the CPU computes it natively, else None (fp32). Emulated bf16 is far
+    slower than fp32: on a 2-core AVX2 EPYC without AVX-512 BF16 a latent-model update
+    took 10-13 s under bf16 autocast against 1.4-1.6 s in fp32 (channels_last). The
+    channels_last layout pays on both kinds of CPU (fp32 on that EPYC: latent update
+    1.77 vs 2.75 s, cpu-preset SAC update 193-213 vs 223-268 ms;
+    benchmarks/results/update_speed.md), so ``make_runtime`` keeps it either way."""
+    return torch.bfloat16 if fast and cpu_supports_bf16() else None
 
 
 def watch_parent(

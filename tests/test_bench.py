@@ -12,6 +12,7 @@ from latentnn.config import LADDER, make_config
 from latentnn.errors import LatentnnError
 from latentnn.experiments.bench_output import COLUMNS
 from latentnn.experiments.bench_settings import make_settings
+from latentnn.runtime import cpu_supports_bf16
 
 ARGV = [
     "bench",
@@ -63,7 +64,9 @@ def test_csv_columns_and_sections(bench):
         "32px, 2 cam, default render",
     ]
     sac = _rows(rows, "sac")
-    assert [r["setting"].split(",")[0] for r in sac][:2] == ["cpu fp32", "cpu bf16+cl"]
+    # the fast path: bf16 + channels_last, or fp32 + channels_last without native bf16
+    fast = "cpu bf16+cl" if cpu_supports_bf16() else "cpu fp32+cl"
+    assert [r["setting"].split(",")[0] for r in sac][:2] == ["cpu fp32", fast]
     # the debug batch fits in one encoder block, so there is no block comparison
     assert all(r["setting"].endswith("one encoder pass") for r in sac)
     assert {r["unit"] for r in sac} == {"updates/s"}
@@ -83,7 +86,7 @@ def test_csv_columns_and_sections(bench):
     names = [(r["name"], r["setting"].split(",")[0]) for r in base]
     expected = []
     for method, paths in (("coder", 2), ("modem", 2), ("dreamerv2", 1)):
-        for path in ("cpu fp32", "cpu bf16+cl")[:paths]:
+        for path in ("cpu fp32", fast)[:paths]:
             expected += [(f"debug {method} update", path), (f"debug {method} act", path)]
     assert names == expected
     assert {r["unit"] for r in base} == {"updates/s", "acts/s"}

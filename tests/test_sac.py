@@ -159,6 +159,22 @@ def test_fast_path_losses_match_fp32(rng):
         assert abs(a - b) <= 0.05 * abs(a) + 0.05, (key, a, b)
 
 
+def test_cpu_runtime_keeps_channels_last_and_takes_bf16_only_where_native(monkeypatch):
+    import latentnn.runtime as rt
+    from latentnn.config import TrainConfig
+
+    threads = torch.get_num_threads()
+    try:
+        for native, dtype in ((True, torch.bfloat16), (False, None)):
+            monkeypatch.setattr(rt, "cpu_supports_bf16", lambda native=native: native)
+            run = rt.make_runtime(TrainConfig(device="cpu", num_threads=1))
+            assert (run.autocast_dtype, run.channels_last) == (dtype, True)
+            off = rt.make_runtime(TrainConfig(device="cpu", num_threads=1, fast_cpu=False))
+            assert (off.autocast_dtype, off.channels_last) == (None, False)
+    finally:
+        torch.set_num_threads(threads)
+
+
 def test_act_is_bounded_and_deterministic_when_asked():
     cfg = debug_config()
     agent = make_agent(cfg)

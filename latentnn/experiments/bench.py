@@ -45,7 +45,7 @@ from latentnn.experiments.bench_output import (
 )
 from latentnn.experiments.bench_settings import BenchSettings
 from latentnn.replay import ReplayBuffer
-from latentnn.runtime import cpu_supports_bf16
+from latentnn.runtime import cpu_autocast_dtype, cpu_supports_bf16
 
 BENCHMARKS_DIR = Path(__file__).resolve().parents[2] / "benchmarks"
 ACTION_DIM = 7
@@ -57,7 +57,8 @@ SECTION_DOCS = {
     "render skips camera 1). Render `fast`: shadows, reflections and anti-aliasing off "
     "(latentnn's default); `full`: all on (robosuite's default).",
     "sac": "One SAC update (critic + every 2nd actor/target update) on a random batch of the "
-    "preset's size; `bf16+cl` = bf16 autocast + channels_last.",
+    "preset's size; `bf16+cl` = bf16 autocast + channels_last (`fp32+cl` on a CPU "
+    "without native bf16, as training runs there).",
     "latent": "One `ModelTrainer.update` (gather + loss + backward + Adam) at the preset's "
     "latent batch size.",
     "explore": "`nearest`: exact nearest demo state of each o' latent. `hook, encode o'`: the "
@@ -109,18 +110,30 @@ def random_batch(batch_size: int, image_size: int, device: torch.device, seed: i
 
 
 def compute_paths(notes: list[str]) -> list[tuple[torch.device, bool]]:
-    """(device, fast) pairs: CPU fp32 and bf16 + channels_last, then CUDA if present."""
+    """(device, fast) pairs: CPU plain fp32 and the fast path (channels_last, with bf16
+    autocast where the CPU has native bf16, as training runs it), then CUDA if present."""
     if not cpu_supports_bf16():
-        note = "this CPU has no native bf16: the CPU bf16+cl rows are emulated bf16"
-        notes.append(note + ", which training does not use (runtime.make_runtime)")
+        notes.append(
+            "this CPU has no native bf16: its fast path is fp32 + channels_last, as in "
+            "training (runtime.make_runtime; emulated bf16 is slower than fp32)"
+        )
     paths = [(torch.device("cpu"), False), (torch.device("cpu"), True)]
     if torch.cuda.is_available():
         paths += [(torch.device("cuda"), False), (torch.device("cuda"), True)]
     return paths
 
 
+def fast_dtype(device: torch.device, fast: bool) -> torch.dtype | None:
+    """The autocast dtype of a path: bf16 on the fast path (on CPU only where native)."""
+    if not fast:
+        return None
+    return torch.bfloat16 if device.type == "cuda" else cpu_autocast_dtype()
+
+
 def _path_name(device: torch.device, fast: bool) -> str:
-    return f"{device.type} {'bf16+cl' if fast else 'fp32'}"
+    if not fast:
+        return f"{device.type} fp32"
+    return f"{device.type} {'bf16' if fast_dtype(device, fast) else 'fp32'}+cl"
 
 
 def _synced(fn: Callable[[], object], device: torch.device) -> Callable[[], None]:
@@ -235,7 +248,7 @@ def sac_agent(
         cfg.env.crop_size,
         value_bounds(cfg),
         device,
-        autocast_dtype=torch.bfloat16 if fast else None,
+        autocast_dtype=fast_dtype(device, fast),
         channels_last=fast,
     )
 
@@ -281,7 +294,7 @@ def bench_latent(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
         for device, fast in compute_paths(notes):
             torch.manual_seed(0)
             model = LatentModel(cfg.latent, (6, size, size), crop, ACTION_DIM)
-            dtype = torch.bfloat16 if fast else None
+            dtype = fast_dtype(device, fast)
             trainer = ModelTrainer(model, cfg.latent, device, dtype, channels_last=fast)
             secs = latent_speed.time_updates(trainer, buf, bs, 1, s.repeats)
             setting = f"{_path_name(device, fast)}, batch {bs}, {size}px"
@@ -306,7 +319,7 @@ def bench_explore(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
     torch.manual_seed(0)
     model = LatentModel(cfg.latent, (6, size, size), crop, ACTION_DIM)
     # as in training: channels_last where the runtime's CPU fast path is on
-    model.set_channels_last(cfg.train.fast_cpu and cpu_supports_bf16())
+    model.set_channels_last(cfg.train.fast_cpu)
     batch = random_batch(b, size, torch.device("cpu"))
     queries = torch.randn(b, d, generator=torch.Generator().manual_seed(1))
     for n in s.demo_states:
@@ -446,7 +459,7 @@ def _baseline_agent(method: str, preset: str, device: torch.device, fast: bool):
     cfg = make_config(preset, {"env.task": "fake", "train.method": method})
     size = cfg.env.image_size
     torch.manual_seed(0)
-    runtime = Runtime(device, torch.bfloat16 if fast else None, fast)
+    runtime = Runtime(device, fast_dtype(device, fast), fast)
     return cfg, make_agent(cfg, (6, size, size), ACTION_DIM, runtime)
 
 

@@ -37,6 +37,7 @@ from latentnn.errors import LatentnnError
 from latentnn.latent.model import LatentModel
 from latentnn.latent.trainer import STOP_REASONS, ModelTrainer
 from latentnn.replay import ReplayBuffer
+from latentnn.runtime import cpu_autocast_dtype
 
 STATES = {"a": (0.8, 0.8), "b": (0.8, 1.3), "c": (2.8, 0.8)}
 PAPER_RATIOS = {
@@ -224,7 +225,7 @@ def train_model(
 ) -> tuple[LatentModel, dict[str, float]]:
     torch.manual_seed(seed)
     model = LatentModel(cfg, (buf.obs_shape[0], image_size, image_size), crop_size=image_size)
-    autocast = torch.bfloat16 if torch.device(device).type == "cpu" else None
+    autocast = cpu_autocast_dtype() if torch.device(device).type == "cpu" else None
     trainer = ModelTrainer(model, cfg, device, autocast_dtype=autocast, channels_last=True)
     metrics = trainer.fit(buf, np.random.default_rng(seed), progress=progress)
     return model.eval(), metrics
