@@ -1,5 +1,5 @@
-"""SAC update time per preset: fp32 vs the CPU fast path (channels_last + bf16), and the
-encoder's block size (``agent.encoder_chunk``).
+"""SAC update time per preset: fp32 vs the CPU fast path (channels_last, with bf16 where the
+CPU has native bf16), and the encoder's block size (``agent.encoder_chunk``).
 
     .venv/bin/python benchmarks/update_speed.py [--presets paper,cpu] [--blocks 0,128]
         [--repeats 7] [--threads 2] [--out update_speed]
@@ -23,9 +23,8 @@ import numpy as np
 import torch
 
 from latentnn.config import make_config
-from latentnn.experiments.bench import random_batch, sac_agent
+from latentnn.experiments.bench import fast_dtype, random_batch, sac_agent
 from latentnn.experiments.bench_output import write_dict_rows
-from latentnn.runtime import cpu_supports_bf16
 
 OUT = Path(__file__).parent / "results"
 
@@ -67,14 +66,15 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     blocks = [int(b) for b in args.blocks.split(",")]
-    paths = [False] + ([True] if cpu_supports_bf16() or dev.type == "cuda" else [])
+    paths = [False, True]  # the fast path is fp32 + channels_last without native bf16
     rows = []
     for preset in args.presets.split(","):
         settings = [(fast, b) for fast in paths for b in blocks]
         for (fast, block), ms in time_settings(preset, settings, args.repeats, dev).items():
             row = {
                 "preset": preset,
-                "path": "bf16+channels_last" if fast else "fp32",
+                "path": ("bf16" if fast_dtype(dev, fast) else "fp32")
+                + ("+channels_last" if fast else ""),
                 "encoder_block": "auto" if block == 0 else block,
                 "median_ms": round(float(np.median(ms)), 1),
                 "min_ms": round(min(ms), 1),
