@@ -129,7 +129,8 @@ def main() -> None:
         f"{args.repeats} calls. Model encoder: {cfg.latent.encoder_channels} channels, "
         "3 convs (stride 2, 1, 1), fp32, channels_last.",
         "",
-        f"- cpu-preset SAC update (bf16, channels_last, no hook): {sac_line}",
+        f"- cpu-preset SAC update ({'bf16' if cpu_autocast_dtype() else 'fp32'}, channels_last, "
+        f"no hook): {sac_line}",
         f"- sample-time: encode 128 o' = {enc[0]:.1f} ms (min {enc[1]:.1f}, max {enc[2]:.1f}); "
         f"whole hook {hook_direct[0]:.1f} ms (min {hook_direct[1]:.1f})",
         f"- cached, all slots fresh (fingerprint + gather + NN over {num_demo} demo states): "

@@ -114,7 +114,11 @@ def main() -> None:
     trainer = ModelTrainer(model, cfg, "cpu", autocast_dtype=autocast, channels_last=True)
     if cfg.mean_image or cfg.fg_weight > 0:  # as ModelTrainer.fit does before its first update
         model.set_image_mean(buf.gather(np.sort(rng_pick(slots, args.seed))).obs)
-    name = ("vae " if args.vae else "adm ") + ("fp32 " if args.fp32 else "") + " ".join(args.set)
+    name = (
+        ("vae " if args.vae else "adm ")
+        + ("fp32 " if autocast is None else "")
+        + " ".join(args.set)
+    )
     print(f"{name}: {len(slots)} transitions, data in {time.perf_counter() - t0:.0f} s", flush=True)
     rng = np.random.default_rng(args.seed)
     rows = []

@@ -1,6 +1,8 @@
-"""Paper-size SAC update (batch 128, 6x112x112 crops, bf16 + channels_last) under the
-update-speed levers: eager, ``agent.mlp_bf16`` (bf16 hidden layers, fp32 outputs),
-``agent.compile`` (inductor on the conv encoders: fuses the norm + ReLU passes), both.
+"""Paper-size SAC update (batch 128, 6x112x112 crops, the fast path: channels_last, bf16 where
+the CPU has it natively) under the update-speed levers: eager, ``agent.mlp_bf16`` (bf16
+hidden layers, fp32 outputs), ``agent.compile`` (inductor on the conv encoders: fuses the
+norm + ReLU passes), both. Without native bf16 there is no autocast, so the bf16-heads
+variants time the same update as their counterparts.
 
     .venv/bin/python benchmarks/update_compile.py [--repeats 12] [--threads 2]
         [--variants eager,bf16-heads,compiled,compiled+bf16-heads]

@@ -48,11 +48,10 @@ def make_runtime(cfg: TrainConfig) -> Runtime:
 
 def cpu_autocast_dtype(fast: bool = True) -> torch.dtype | None:
     """bf16 where the CPU computes it natively, else None (fp32). Emulated bf16 is far
-    slower than fp32: on a 2-core AVX2 EPYC without AVX-512 BF16 a latent-model update
-    took 10-13 s under bf16 autocast against 1.4-1.6 s in fp32 (channels_last). The
-    channels_last layout pays on both kinds of CPU (fp32 on that EPYC: latent update
-    1.77 vs 2.75 s, cpu-preset SAC update 193-213 vs 223-268 ms;
-    benchmarks/results/update_speed.md), so ``make_runtime`` keeps it either way."""
+    slower than fp32: on a 2-core AVX2 EPYC without AVX-512 BF16 a cpu-preset latent-model
+    update took 16.9 s under bf16 + channels_last against 1.9 s in fp32 + channels_last,
+    and channels_last pays in fp32 too (benchmarks/results/update_speed_avx2.md and
+    latent_speed_avx2.md), so ``make_runtime`` keeps it either way."""
     return torch.bfloat16 if fast and cpu_supports_bf16() else None
 
 

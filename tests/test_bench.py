@@ -132,3 +132,19 @@ def test_markdown_has_command_and_machine(bench):
 def test_bad_section_is_one_clear_error():
     with pytest.raises(LatentnnError, match="unknown section gpu"):
         make_settings(True, sections=("sac", "gpu"))
+
+
+def test_fast_path_is_named_by_the_dtype_it_runs(monkeypatch):
+    import torch
+
+    import latentnn.runtime as rt
+    from latentnn.experiments import bench
+
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    for native, name in ((True, "cpu bf16+cl"), (False, "cpu fp32+cl")):
+        monkeypatch.setattr(rt, "cpu_supports_bf16", lambda native=native: native)
+        assert bench._path_name(cpu, True) == name
+        assert bench.fast_dtype(cpu, True) == (torch.bfloat16 if native else None)
+        assert (bench._path_name(cpu, False), bench.fast_dtype(cpu, False)) == ("cpu fp32", None)
+        # CUDA's fast path is bf16 whatever the host CPU has
+        assert bench._path_name(cuda, True) == "cuda bf16+cl"

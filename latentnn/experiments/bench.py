@@ -4,7 +4,8 @@ One function per section; each yields ``Figure`` rows (bench_output.py) and
 appends a line to ``notes`` for anything it had to skip:
 
   env      env steps/s per task, 1 and 2 cameras, image size, fast/full rendering
-  sac      SAC updates/s per preset: fp32 and bf16 + channels_last, CPU (and CUDA)
+  sac      SAC updates/s per preset: fp32 and the fast path (channels_last, + bf16 where
+           native), CPU (and CUDA)
   latent   latent-model updates/s (``ModelTrainer.update``), same grid
   explore  ms per batch of the exploration reward vs the number of demo states
   replay   replay bytes per transition and GiB per 100k transitions
@@ -226,7 +227,7 @@ def sac_agent(
     overrides: dict | None = None,
 ):
     """A seeded rad+is+vc agent of ``preset`` for the fake task's [6, S, S] frames, fp32 or
-    the fast path (bf16 autocast + channels_last); also benchmarks/update_speed.py's and
+    the fast path (channels_last, bf16 autocast where native); also update_speed.py's and
     update_compile.py's (``overrides``: more config fields, e.g. agent.compile)."""
     from latentnn.agent.sac import SACAgent
 
