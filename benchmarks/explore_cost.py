@@ -101,6 +101,7 @@ def main() -> None:
     hook_hit = timeit(lambda: cached(batch), args.repeats)
     per_frame = enc[1] / b  # cleanest (min) figure
 
+    sac_dtype = cpu_autocast_dtype()  # bf16 only where the CPU has it natively
     try:
         from latentnn.agent.sac import SACAgent
 
@@ -111,7 +112,7 @@ def main() -> None:
             crop,
             value_bounds(cfg),
             torch.device("cpu"),
-            autocast_dtype=cpu_autocast_dtype(),
+            autocast_dtype=sac_dtype,
             channels_last=True,
         )
         sac = timeit(lambda: agent.update(batch, 0), max(5, args.repeats // 3))
@@ -129,7 +130,7 @@ def main() -> None:
         f"{args.repeats} calls. Model encoder: {cfg.latent.encoder_channels} channels, "
         "3 convs (stride 2, 1, 1), fp32, channels_last.",
         "",
-        f"- cpu-preset SAC update ({'bf16' if cpu_autocast_dtype() else 'fp32'}, channels_last, "
+        f"- cpu-preset SAC update ({'bf16' if sac_dtype else 'fp32'}, channels_last, "
         f"no hook): {sac_line}",
         f"- sample-time: encode 128 o' = {enc[0]:.1f} ms (min {enc[1]:.1f}, max {enc[2]:.1f}); "
         f"whole hook {hook_direct[0]:.1f} ms (min {hook_direct[1]:.1f})",
