@@ -400,6 +400,11 @@ class LatentConfig:
     kl_free_nats: float = 0.0
     """Free nats of the prior KL per image: KL(q(z|o) || N(0, I)) below this is not
     penalised (0 = off)."""
+    posterior_init_std: float = 0.0
+    """> 0: the encoder's posterior std starts at this value (the bias of its log-std
+    outputs is set to its log), so early samples z are close to the means and the decoder
+    does not learn to treat z as noise before z carries anything (0 = PyTorch's default
+    initialisation, std ~1)."""
     kl_warmup: int = 0
     """Ramp the prior KL's weight and the posterior's sampling noise linearly from 0 to 1
     over the model's first this many updates (0 = off): the model starts as a
@@ -801,9 +806,11 @@ def validate(cfg: Config) -> None:
             f"latent.decoder must be upsample or broadcast, got {cfg.latent.decoder!r}"
         )
     lat = cfg.latent
-    if not all(math.isfinite(v) and v >= 0 for v in (lat.cov_noise, lat.stop_mse, lat.fg_weight)):
+    nonneg = (lat.cov_noise, lat.stop_mse, lat.fg_weight, lat.posterior_init_std)
+    if not all(math.isfinite(v) and v >= 0 for v in nonneg):
         raise LatentnnError(
-            "latent.cov_noise, latent.stop_mse and latent.fg_weight must be finite and >= 0"
+            "latent.cov_noise, latent.stop_mse, latent.fg_weight and latent.posterior_init_std"
+            " must be finite and >= 0"
         )
     if cfg.train.release_eval_every < 0 or cfg.train.release_eval_episodes < 1:
         raise LatentnnError(

@@ -279,6 +279,25 @@ def test_kl_free_nats_and_warmup_scale_the_prior_term():
     assert weights == [0.0, 0.5, 1.0, 1.0]
 
 
+def test_posterior_init_std_sets_the_starting_posterior_std():
+    obs = torch.randint(0, 256, (8, 3, 16, 16), dtype=torch.uint8)
+
+    def posterior_std(extra):
+        cfg = make_config("debug", {"env.task": "fake", **extra}).latent
+        torch.manual_seed(0)
+        model = LatentModel(cfg, (3, 16, 16), crop_size=16, action_dim=7)
+        _, log_std = model.encode(obs.float() / 255)
+        return log_std.exp()
+
+    small = posterior_std({"latent.posterior_init_std": 0.02})
+    # the bias sets the level; the weights still let it vary a little from image to image
+    assert small.median().item() == pytest.approx(0.02, rel=0.3)
+    default = posterior_std({})
+    assert 0.5 < default.median().item() < 2.0  # PyTorch's default init: std ~1
+    with pytest.raises(LatentnnError, match="posterior_init_std must be finite and >= 0"):
+        make_config("debug", {"env.task": "fake", "latent.posterior_init_std": -1.0})
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

@@ -168,6 +168,9 @@ class Encoder(nn.Module):
             nn.ReLU(),
             nn.Linear(h, 2 * cfg.latent_dim),
         )
+        if cfg.posterior_init_std > 0:
+            with torch.no_grad():  # the second half of the last Linear's outputs is log_std
+                self.mlp[-1].bias[cfg.latent_dim :].fill_(math.log(cfg.posterior_init_std))
         # BN-VAE (Zhu et al. 2020, arXiv:2004.12585): the posterior means pass a
         # BatchNorm without affine terms, times a fixed scale gamma, so over a batch every
         # latent dimension has mean 0 and std gamma: the prior KL is at least
