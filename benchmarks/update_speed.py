@@ -23,8 +23,9 @@ import numpy as np
 import torch
 
 from latentnn.config import make_config
-from latentnn.experiments.bench import fast_dtype, random_batch, sac_agent
+from latentnn.experiments.bench import random_batch, sac_agent
 from latentnn.experiments.bench_output import write_dict_rows
+from latentnn.runtime import autocast_dtype
 
 OUT = Path(__file__).parent / "results"
 
@@ -73,7 +74,7 @@ def main() -> None:
         for (fast, block), ms in time_settings(preset, settings, args.repeats, dev).items():
             row = {
                 "preset": preset,
-                "path": ("bf16" if fast_dtype(dev, fast) else "fp32")
+                "path": ("bf16" if autocast_dtype(dev, fast) else "fp32")
                 + ("+channels_last" if fast else ""),
                 "encoder_block": "auto" if block == 0 else block,
                 "median_ms": round(float(np.median(ms)), 1),

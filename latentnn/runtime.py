@@ -39,11 +39,18 @@ def make_runtime(cfg: TrainConfig) -> Runtime:
             "train.device=cuda but no CUDA device is visible; use --train.device cpu"
         )
     use_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
-    if use_cuda:
-        dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() and cfg.fast_cpu else None
-        return Runtime(torch.device("cuda"), dtype, cfg.fast_cpu)
-    torch.set_num_threads(cfg.num_threads or len(os.sched_getaffinity(0)))
-    return Runtime(torch.device("cpu"), cpu_autocast_dtype(cfg.fast_cpu), cfg.fast_cpu)
+    device = torch.device("cuda" if use_cuda else "cpu")
+    if not use_cuda:
+        torch.set_num_threads(cfg.num_threads or len(os.sched_getaffinity(0)))
+    return Runtime(device, autocast_dtype(device, cfg.fast_cpu), cfg.fast_cpu)
+
+
+def autocast_dtype(device: torch.device, fast: bool = True) -> torch.dtype | None:
+    """The fast path's autocast dtype on ``device``: bf16 where the device computes it
+    natively, else None (fp32). Training and ``latentnn bench`` both ask here."""
+    if device.type == "cuda":
+        return torch.bfloat16 if fast and torch.cuda.is_bf16_supported() else None
+    return cpu_autocast_dtype(fast)
 
 
 def cpu_autocast_dtype(fast: bool = True) -> torch.dtype | None:

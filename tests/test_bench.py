@@ -12,7 +12,7 @@ from latentnn.config import LADDER, make_config
 from latentnn.errors import LatentnnError
 from latentnn.experiments.bench_output import COLUMNS
 from latentnn.experiments.bench_settings import make_settings
-from latentnn.runtime import cpu_supports_bf16
+from latentnn.runtime import autocast_dtype, cpu_supports_bf16
 
 ARGV = [
     "bench",
@@ -144,7 +144,10 @@ def test_fast_path_is_named_by_the_dtype_it_runs(monkeypatch):
     for native, name in ((True, "cpu bf16+cl"), (False, "cpu fp32+cl")):
         monkeypatch.setattr(rt, "cpu_supports_bf16", lambda native=native: native)
         assert bench._path_name(cpu, True) == name
-        assert bench.fast_dtype(cpu, True) == (torch.bfloat16 if native else None)
-        assert (bench._path_name(cpu, False), bench.fast_dtype(cpu, False)) == ("cpu fp32", None)
-        # CUDA's fast path is bf16 whatever the host CPU has
-        assert bench._path_name(cuda, True) == "cuda bf16+cl"
+        assert autocast_dtype(cpu, True) == (torch.bfloat16 if native else None)
+        assert (bench._path_name(cpu, False), autocast_dtype(cpu, False)) == ("cpu fp32", None)
+        # CUDA's fast path follows the GPU, whatever the host CPU has (the same choice
+        # as training's make_runtime: both ask runtime.autocast_dtype)
+        for gpu_bf16, cuda_name in ((True, "cuda bf16+cl"), (False, "cuda fp32+cl")):
+            monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda v=gpu_bf16: v)
+            assert bench._path_name(cuda, True) == cuda_name

@@ -46,7 +46,7 @@ from latentnn.experiments.bench_output import (
 )
 from latentnn.experiments.bench_settings import BenchSettings
 from latentnn.replay import ReplayBuffer
-from latentnn.runtime import cpu_autocast_dtype, cpu_supports_bf16
+from latentnn.runtime import autocast_dtype, cpu_supports_bf16
 
 BENCHMARKS_DIR = Path(__file__).resolve().parents[2] / "benchmarks"
 ACTION_DIM = 7
@@ -124,17 +124,10 @@ def compute_paths(notes: list[str]) -> list[tuple[torch.device, bool]]:
     return paths
 
 
-def fast_dtype(device: torch.device, fast: bool) -> torch.dtype | None:
-    """The autocast dtype of a path: bf16 on the fast path (on CPU only where native)."""
-    if not fast:
-        return None
-    return torch.bfloat16 if device.type == "cuda" else cpu_autocast_dtype()
-
-
 def _path_name(device: torch.device, fast: bool) -> str:
     if not fast:
         return f"{device.type} fp32"
-    return f"{device.type} {'bf16' if fast_dtype(device, fast) else 'fp32'}+cl"
+    return f"{device.type} {'bf16' if autocast_dtype(device, fast) else 'fp32'}+cl"
 
 
 def _synced(fn: Callable[[], object], device: torch.device) -> Callable[[], None]:
@@ -249,7 +242,7 @@ def sac_agent(
         cfg.env.crop_size,
         value_bounds(cfg),
         device,
-        autocast_dtype=fast_dtype(device, fast),
+        autocast_dtype=autocast_dtype(device, fast),
         channels_last=fast,
     )
 
@@ -295,7 +288,7 @@ def bench_latent(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
         for device, fast in compute_paths(notes):
             torch.manual_seed(0)
             model = LatentModel(cfg.latent, (6, size, size), crop, ACTION_DIM)
-            dtype = fast_dtype(device, fast)
+            dtype = autocast_dtype(device, fast)
             trainer = ModelTrainer(model, cfg.latent, device, dtype, channels_last=fast)
             secs = latent_speed.time_updates(trainer, buf, bs, 1, s.repeats)
             setting = f"{_path_name(device, fast)}, batch {bs}, {size}px"
@@ -460,7 +453,7 @@ def _baseline_agent(method: str, preset: str, device: torch.device, fast: bool):
     cfg = make_config(preset, {"env.task": "fake", "train.method": method})
     size = cfg.env.image_size
     torch.manual_seed(0)
-    runtime = Runtime(device, fast_dtype(device, fast), fast)
+    runtime = Runtime(device, autocast_dtype(device, fast), fast)
     return cfg, make_agent(cfg, (6, size, size), ACTION_DIM, runtime)
 
 
