@@ -559,3 +559,59 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
         read = list(csv.DictReader(f))
     assert tuple(read[0]) == dt.COLUMNS
     assert float(read[0]["ratio"]) == pytest.approx(0.25)
+    assert {r["seeds"] for r in read} == {"3 4"}
+
+
+def _seed_rows(dt, seeds: list[int], ratios: list[float], spreads: list[float]) -> list[dict]:
+    """A distance-table CSV's rows as a run over ``seeds`` with these per-seed ADM ratios
+    and spreads would write them (other metrics: ratio 1, spread nan)."""
+    r = np.asarray(ratios)
+    rows = []
+    for m in dt.METRICS:
+        learned = m in dt.LEARNED
+        rows.append(
+            {
+                "metric": m, "d_ab": 1.0, "d_ac": 2.0,
+                "ratio": r.mean() if learned else 1.0, "ratio_std": r.std() if learned else 0.0,
+                "paper_ratio": dt.PAPER_RATIOS[m],
+                "latent_spread": min(spreads) if learned else math.nan,
+                "geodesic_spearman": 0.5, "geodesic_spearman_std": 0.0,
+                "updates": 100.0 if learned else math.nan,
+                "seeds": " ".join(map(str, seeds)),
+            }
+        )  # fmt: skip
+    return rows
+
+
+def test_distance_table_combines_disjoint_seed_files_exactly(tmp_path, capsys):
+    from latentnn.cli import main
+    from latentnn.experiments import distance_table as dt
+
+    # seeds 0 and 1 in one file, seed 2 in another: the pooled table is the 3-seed table
+    dt.write_rows(_seed_rows(dt, [0, 1], [0.2, 0.4], [0.5, 1e-5]), tmp_path / "s01.csv")
+    dt.write_rows(_seed_rows(dt, [2], [0.9], [0.3]), tmp_path / "s2.csv")
+    out = tmp_path / "all.csv"
+    assert main(["distance-table", "--combine", str(tmp_path / "s01.csv"),
+                 str(tmp_path / "s2.csv"), "--out", str(out)]) == 0  # fmt: skip
+    adm = {r["metric"]: r for r in dt.combine_tables([out])}["adm"]
+    assert adm["ratio"] == pytest.approx(np.mean([0.2, 0.4, 0.9]))
+    assert adm["ratio_std"] == pytest.approx(np.std([0.2, 0.4, 0.9]))
+    assert adm["latent_spread"] == 1e-5 and adm["seeds"] == "0 1 2"
+    printed = capsys.readouterr().out
+    assert (
+        "| adm | 1 | 2 | 0.500 +/- 0.294 |" in printed and "Collapsed encoder (vae, adm)" in printed
+    )
+    # the same seed twice, a file without the seeds column, and --out onto an input: refused
+    dt.write_rows(_seed_rows(dt, [2], [0.1], [0.3]), tmp_path / "again.csv")
+    old = tmp_path / "old.csv"
+    old.write_text("metric,ratio\nadm,0.3\n")
+    for args, message in (
+        ([tmp_path / "s2.csv", tmp_path / "again.csv"], "the files share seeds"),
+        ([tmp_path / "s2.csv", old], "is not a distance-table CSV with a seeds column"),
+        ([tmp_path / "s2.csv", "--out", tmp_path / "s2.csv"], "is one of the files to combine"),
+    ):
+        before = (tmp_path / "s2.csv").read_bytes()
+        assert main(["distance-table", "--combine", *map(str, args)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0]
+        assert (tmp_path / "s2.csv").read_bytes() == before

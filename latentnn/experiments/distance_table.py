@@ -62,7 +62,9 @@ COLUMNS = (
     "geodesic_spearman",
     "geodesic_spearman_std",
     "updates",
+    "seeds",
 )
+DEFAULT_OUT = Path("benchmarks/results/distance_table.csv")
 # A model whose latent means vary less than this across the data (mean per-dimension
 # std) ignores its input: its distances, and their ratio, carry no information.
 COLLAPSED_SPREAD = 1e-3
@@ -401,15 +403,78 @@ def distance_table(
                 "geodesic_spearman": float(r.mean()),
                 "geodesic_spearman_std": float(r.std()),
                 "updates": float(np.mean(updates[m])) if updates[m] else math.nan,
+                "seeds": " ".join(str(s) for s in range(first_seed, first_seed + seeds)),
             }
         )
     if out_csv is not None:
-        out_csv = Path(out_csv)
-        out_csv.parent.mkdir(parents=True, exist_ok=True)
-        with open(out_csv, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=COLUMNS)
-            w.writeheader()
-            w.writerows(rows)
+        write_rows(rows, out_csv)
+    return rows
+
+
+def write_rows(rows: list[dict[str, Any]], out_csv: Path) -> None:
+    out_csv = Path(out_csv)
+    out_csv.parent.mkdir(parents=True, exist_ok=True)
+    with open(out_csv, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _pooled(parts: list[tuple[int, float, float]]) -> tuple[float, float]:
+    """Mean and population std of the union of groups given as (n, mean, std)."""
+    n = sum(k for k, _, _ in parts)
+    mean = sum(k * m for k, m, _ in parts) / n
+    second = sum(k * (sd * sd + m * m) for k, m, sd in parts) / n
+    return mean, math.sqrt(max(second - mean * mean, 0.0))
+
+
+def combine_tables(paths: list[Path]) -> list[dict[str, Any]]:
+    """One table from the CSVs of runs on disjoint seeds (e.g. one seed per process):
+    the same rows as one run over all their seeds would give. Means and population
+    stds are pooled exactly from each file's (seeds, mean, std); the latent spread is
+    the smallest over all seeds."""
+    tables = []
+    for path in paths:
+        try:
+            with open(path, newline="") as f:
+                read = list(csv.DictReader(f))
+        except OSError as e:
+            raise LatentnnError(f"cannot read {path}: {e.strerror}") from None
+        if not read or "seeds" not in read[0] or {r["metric"] for r in read} != set(METRICS):
+            raise LatentnnError(
+                f"{path} is not a distance-table CSV with a seeds column (written by "
+                "latentnn distance-table since the column was added)"
+            )
+        tables.append({r["metric"]: r for r in read})
+    seeds = [int(s) for t in tables for s in t["pixel"]["seeds"].split()]
+    if len(set(seeds)) != len(seeds):
+        raise LatentnnError(f"the files share seeds ({sorted(seeds)}): combine disjoint seeds")
+    rows = []
+    for m in METRICS:
+        per = [
+            (len(t[m]["seeds"].split()), {k: float(t[m][k]) for k in COLUMNS[1:-1]}) for t in tables
+        ]
+        n = sum(k for k, _ in per)
+        ratio, ratio_std = _pooled([(k, r["ratio"], r["ratio_std"]) for k, r in per])
+        rho, rho_std = _pooled(
+            [(k, r["geodesic_spearman"], r["geodesic_spearman_std"]) for k, r in per]
+        )
+        spreads = [r["latent_spread"] for _, r in per if not math.isnan(r["latent_spread"])]
+        rows.append(
+            {
+                "metric": m,
+                "d_ab": sum(k * r["d_ab"] for k, r in per) / n,
+                "d_ac": sum(k * r["d_ac"] for k, r in per) / n,
+                "ratio": ratio,
+                "ratio_std": ratio_std,
+                "paper_ratio": PAPER_RATIOS[m],
+                "latent_spread": min(spreads) if spreads else math.nan,
+                "geodesic_spearman": rho,
+                "geodesic_spearman_std": rho_std,
+                "updates": sum(k * r["updates"] for k, r in per) / n,
+                "seeds": " ".join(str(s) for s in sorted(seeds)),
+            }
+        )
     return rows
 
 
@@ -466,7 +531,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     # 72 px: pixel L2 of the top view 3.86 / 4.08, closest to the paper's 4.10 / 4.18
     # (64 px: 3.48 / 3.68; 80 px: 4.33 / 4.59)
     p.add_argument("--image-size", type=int, default=72)
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results/distance_table.csv"))
+    p.add_argument("--out", type=Path, default=None, help=f"CSV to write (default {DEFAULT_OUT})")
+    p.add_argument(
+        "--combine",
+        nargs="+",
+        type=Path,
+        default=None,
+        metavar="CSV",
+        help="print (and with --out write) one table from these runs' CSVs on disjoint seeds",
+    )
     p.add_argument("--preset", default="cpu")
     p.add_argument("--recipe", default="release", help="latent.recipe of both models")
     p.add_argument("--max-updates", type=int, default=5000)
@@ -483,6 +556,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_from_args(args: argparse.Namespace) -> int:
+    if args.combine:
+        if args.out is not None and args.out.resolve() in {p.resolve() for p in args.combine}:
+            raise LatentnnError(f"--out {args.out} is one of the files to combine")
+        rows = combine_tables(args.combine)
+        if args.out is not None:
+            write_rows(rows, args.out)
+        print(format_table(rows))
+        return 0
     if args.max_updates < 1:
         raise LatentnnError(f"--max-updates must be >= 1, got {args.max_updates}")
     states = parse_states(args.states) if args.states else None
@@ -496,7 +577,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     rows = distance_table(
         args.seeds,
         args.image_size,
-        args.out,
+        args.out or DEFAULT_OUT,
         preset=args.preset,
         recipe=args.recipe,
         max_updates=args.max_updates,
