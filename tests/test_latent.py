@@ -560,9 +560,11 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
     assert tuple(read[0]) == dt.COLUMNS
     assert float(read[0]["ratio"]) == pytest.approx(0.25)
     assert {r["seeds"] for r in read} == {"3 4"}
+    settings = read[0]["settings"]  # what made the file, so that files can be pooled safely
+    assert "max_updates 20" in settings and "latent.decoder_std=0.1" in settings
 
 
-def _seed_rows(dt, seeds: list[int], ratios: list[float], spreads: list[float]) -> list[dict]:
+def _seed_rows(dt, seeds, ratios, spreads, settings="recipe release") -> list[dict]:
     """A distance-table CSV's rows as a run over ``seeds`` with these per-seed ADM ratios
     and spreads would write them (other metrics: ratio 1, spread nan)."""
     r = np.asarray(ratios)
@@ -577,7 +579,7 @@ def _seed_rows(dt, seeds: list[int], ratios: list[float], spreads: list[float]) 
                 "latent_spread": min(spreads) if learned else math.nan,
                 "geodesic_spearman": 0.5, "geodesic_spearman_std": 0.0,
                 "updates": 100.0 if learned else math.nan,
-                "seeds": " ".join(map(str, seeds)),
+                "seeds": " ".join(map(str, seeds)), "settings": settings,
             }
         )  # fmt: skip
     return rows
@@ -597,6 +599,7 @@ def test_distance_table_combines_disjoint_seed_files_exactly(tmp_path, capsys):
     assert adm["ratio"] == pytest.approx(np.mean([0.2, 0.4, 0.9]))
     assert adm["ratio_std"] == pytest.approx(np.std([0.2, 0.4, 0.9]))
     assert adm["latent_spread"] == 1e-5 and adm["seeds"] == "0 1 2"
+    assert adm["settings"] == "recipe release"
     printed = capsys.readouterr().out
     assert (
         "| adm | 1 | 2 | 0.500 +/- 0.294 |" in printed and "Collapsed encoder (vae, adm)" in printed
@@ -605,8 +608,10 @@ def test_distance_table_combines_disjoint_seed_files_exactly(tmp_path, capsys):
     dt.write_rows(_seed_rows(dt, [2], [0.1], [0.3]), tmp_path / "again.csv")
     old = tmp_path / "old.csv"
     old.write_text("metric,ratio\nadm,0.3\n")
+    dt.write_rows(_seed_rows(dt, [3], [0.1], [0.3], "recipe paper"), tmp_path / "other.csv")
     for args, message in (
         ([tmp_path / "s2.csv", tmp_path / "again.csv"], "the files share seeds"),
+        ([tmp_path / "s2.csv", tmp_path / "other.csv"], "made with different settings"),
         ([tmp_path / "s2.csv", old], "is not a distance-table CSV with a seeds column"),
         ([tmp_path / "s2.csv", "--out", tmp_path / "s2.csv"], "is one of the files to combine"),
     ):

@@ -63,6 +63,7 @@ COLUMNS = (
     "geodesic_spearman_std",
     "updates",
     "seeds",
+    "settings",
 )
 DEFAULT_OUT = Path("benchmarks/results/distance_table.csv")
 # A model whose latent means vary less than this across the data (mean per-dimension
@@ -383,6 +384,15 @@ def distance_table(
         if log:
             log(f"seed {seed}: done in {time.perf_counter() - t0:.0f} s")
 
+    settings = "; ".join(
+        [
+            f"preset {preset}", f"recipe {recipe}", f"image {image_size}", f"cameras {cameras}",
+            f"max_updates {max_updates}", f"random {num_random} x {random_len}",
+            f"scripted {num_scripted}", f"pairs {num_pairs}",
+            "states " + " ".join(f"{k}={x:g},{y:g}" for k, (x, y) in states.items()),
+            *(f"{k}={v}" for k, v in sorted((overrides or {}).items())),
+        ]
+    )  # fmt: skip
     rows = []
     for m in METRICS:
         d = np.asarray(per_seed[m])
@@ -404,6 +414,7 @@ def distance_table(
                 "geodesic_spearman_std": float(r.std()),
                 "updates": float(np.mean(updates[m])) if updates[m] else math.nan,
                 "seeds": " ".join(str(s) for s in range(first_seed, first_seed + seeds)),
+                "settings": settings,
             }
         )
     if out_csv is not None:
@@ -446,13 +457,19 @@ def combine_tables(paths: list[Path]) -> list[dict[str, Any]]:
                 "latentnn distance-table since the column was added)"
             )
         tables.append({r["metric"]: r for r in read})
+    settings = {t["pixel"].get("settings", "") for t in tables}
+    if len(settings) > 1:
+        raise LatentnnError(
+            "the files were made with different settings: " + " | ".join(sorted(settings))
+        )
+    (setting,) = settings
     seeds = [int(s) for t in tables for s in t["pixel"]["seeds"].split()]
     if len(set(seeds)) != len(seeds):
         raise LatentnnError(f"the files share seeds ({sorted(seeds)}): combine disjoint seeds")
     rows = []
     for m in METRICS:
         per = [
-            (len(t[m]["seeds"].split()), {k: float(t[m][k]) for k in COLUMNS[1:-1]}) for t in tables
+            (len(t[m]["seeds"].split()), {k: float(t[m][k]) for k in COLUMNS[1:-2]}) for t in tables
         ]
         n = sum(k for k, _ in per)
         ratio, ratio_std = _pooled([(k, r["ratio"], r["ratio_std"]) for k, r in per])
@@ -473,6 +490,7 @@ def combine_tables(paths: list[Path]) -> list[dict[str, Any]]:
                 "geodesic_spearman_std": rho_std,
                 "updates": sum(k * r["updates"] for k, r in per) / n,
                 "seeds": " ".join(str(s) for s in sorted(seeds)),
+                "settings": setting,
             }
         )
     return rows
