@@ -18,14 +18,25 @@ mkdir -p "$DIR"
 common=(--seeds 1 --image-size 72 --cameras top --recipe release --threads 1
         --max-updates "$UPDATES" --set latent.stop_mse=0 --set latent.patience=100000
         --set latent.lr=1e-3 --set latent.encoder_layernorm=true)
-csvs=()
+csvs=() pids=()
+trap 'kill "${pids[@]}" 2>/dev/null' INT TERM  # stopping the script stops its seeds
 for s in $SEEDS; do
   csvs+=("$DIR/${NAME}_seed$s.csv")
   [ -f "$DIR/${NAME}_seed$s.csv" ] && continue
-  MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1 nice -n 5 .venv/bin/latentnn distance-table \
-    "${common[@]}" --first-seed "$s" "$@" --out "$DIR/${NAME}_seed$s.tmp.csv" \
-    > "$DIR/${NAME}_seed$s.log" 2>&1 &&
-    mv "$DIR/${NAME}_seed$s.tmp.csv" "$DIR/${NAME}_seed$s.csv" &
+  # a seed's CSV appears only once its run has finished (the next call skips that seed)
+  ( MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1 exec nice -n 5 .venv/bin/latentnn \
+      distance-table "${common[@]}" --first-seed "$s" "$@" \
+      --out "$DIR/${NAME}_seed$s.tmp.csv" > "$DIR/${NAME}_seed$s.log" 2>&1 ) &
+  pids+=($!)
 done
-wait
-.venv/bin/latentnn distance-table --combine "${csvs[@]}" --out "$DIR/$NAME.csv" | tee "$DIR/$NAME.md"
+failed=0
+for i in "${!pids[@]}"; do wait "${pids[$i]}" || failed=1; done
+for s in $SEEDS; do
+  [ -f "$DIR/${NAME}_seed$s.tmp.csv" ] && mv "$DIR/${NAME}_seed$s.tmp.csv" "$DIR/${NAME}_seed$s.csv"
+done
+if [ "$failed" != 0 ]; then
+  echo "distance_table_seeds: a seed failed (see $DIR/${NAME}_seed*.log); not pooling" >&2
+  exit 1
+fi
+.venv/bin/latentnn distance-table --combine "${csvs[@]}" --out "$DIR/$NAME.csv" > "$DIR/$NAME.md"
+cat "$DIR/$NAME.md"

@@ -343,6 +343,10 @@ class ReplayConfig:
         )
 
 
+#: the clamp of the latent model's posterior log-std (latent/model.py's Encoder)
+LOG_STD_MIN, LOG_STD_MAX = -8.0, 4.0
+
+
 @dataclass
 class LatentConfig:
     latent_dim: int = 16
@@ -806,11 +810,15 @@ def validate(cfg: Config) -> None:
             f"latent.decoder must be upsample or broadcast, got {cfg.latent.decoder!r}"
         )
     lat = cfg.latent
-    nonneg = (lat.cov_noise, lat.stop_mse, lat.fg_weight, lat.posterior_init_std)
-    if not all(math.isfinite(v) and v >= 0 for v in nonneg):
+    if not all(math.isfinite(v) and v >= 0 for v in (lat.cov_noise, lat.stop_mse, lat.fg_weight)):
         raise LatentnnError(
-            "latent.cov_noise, latent.stop_mse, latent.fg_weight and latent.posterior_init_std"
-            " must be finite and >= 0"
+            "latent.cov_noise, latent.stop_mse and latent.fg_weight must be finite and >= 0"
+        )
+    lo, hi = math.exp(LOG_STD_MIN), math.exp(LOG_STD_MAX)
+    if lat.posterior_init_std != 0 and not lo < lat.posterior_init_std < hi:
+        raise LatentnnError(
+            f"latent.posterior_init_std must be 0 (off) or inside ({lo:.2g}, {hi:.3g}), the "
+            f"posterior std's clamp, got {lat.posterior_init_std}"
         )
     if cfg.train.release_eval_every < 0 or cfg.train.release_eval_episodes < 1:
         raise LatentnnError(

@@ -49,7 +49,11 @@ def autocast_dtype(device: torch.device, fast: bool = True) -> torch.dtype | Non
     """The fast path's autocast dtype on ``device``: bf16 where the device computes it
     natively, else None (fp32). Training and ``latentnn bench`` both ask here."""
     if device.type == "cuda":
-        return torch.bfloat16 if fast and torch.cuda.is_bf16_supported() else None
+        return (
+            torch.bfloat16
+            if fast and torch.cuda.is_bf16_supported(including_emulation=False)
+            else None
+        )
     return cpu_autocast_dtype(fast)
 
 

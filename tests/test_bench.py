@@ -149,5 +149,6 @@ def test_fast_path_is_named_by_the_dtype_it_runs(monkeypatch):
         # CUDA's fast path follows the GPU, whatever the host CPU has (the same choice
         # as training's make_runtime: both ask runtime.autocast_dtype)
         for gpu_bf16, cuda_name in ((True, "cuda bf16+cl"), (False, "cuda fp32+cl")):
-            monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda v=gpu_bf16: v)
+            monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda v=gpu_bf16, **kw: v)
             assert bench._path_name(cuda, True) == cuda_name
+            assert autocast_dtype(cuda, False) is None  # the plain path is fp32 everywhere

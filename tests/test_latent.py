@@ -561,24 +561,25 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
     assert float(read[0]["ratio"]) == pytest.approx(0.25)
     assert {r["seeds"] for r in read} == {"3 4"}
     settings = read[0]["settings"]  # what made the file, so that files can be pooled safely
-    assert "max_updates 20" in settings and "latent.decoder_std=0.1" in settings
+    assert "latent.max_updates=20" in settings and "latent.decoder_std=0.1" in settings
 
 
-def _seed_rows(dt, seeds, ratios, spreads, settings="recipe release") -> list[dict]:
+def _seed_rows(dt, seeds, ratios, spreads, settings="recipe release", scale=1.0, rho=(0.5, 0.0)):
     """A distance-table CSV's rows as a run over ``seeds`` with these per-seed ADM ratios
-    and spreads would write them (other metrics: ratio 1, spread nan)."""
+    and spreads would write them (other metrics: ratio 1, spread nan); d_ab ``scale``,
+    d_ac 2 ``scale``, updates 100 ``scale``, geodesic Spearman (mean, std) ``rho``."""
     r = np.asarray(ratios)
     rows = []
     for m in dt.METRICS:
         learned = m in dt.LEARNED
         rows.append(
             {
-                "metric": m, "d_ab": 1.0, "d_ac": 2.0,
+                "metric": m, "d_ab": scale, "d_ac": 2 * scale,
                 "ratio": r.mean() if learned else 1.0, "ratio_std": r.std() if learned else 0.0,
                 "paper_ratio": dt.PAPER_RATIOS[m],
                 "latent_spread": min(spreads) if learned else math.nan,
-                "geodesic_spearman": 0.5, "geodesic_spearman_std": 0.0,
-                "updates": 100.0 if learned else math.nan,
+                "geodesic_spearman": rho[0], "geodesic_spearman_std": rho[1],
+                "updates": 100.0 * scale if learned else math.nan,
                 "seeds": " ".join(map(str, seeds)), "settings": settings,
             }
         )  # fmt: skip
@@ -590,8 +591,10 @@ def test_distance_table_combines_disjoint_seed_files_exactly(tmp_path, capsys):
     from latentnn.experiments import distance_table as dt
 
     # seeds 0 and 1 in one file, seed 2 in another: the pooled table is the 3-seed table
-    dt.write_rows(_seed_rows(dt, [0, 1], [0.2, 0.4], [0.5, 1e-5]), tmp_path / "s01.csv")
-    dt.write_rows(_seed_rows(dt, [2], [0.9], [0.3]), tmp_path / "s2.csv")
+    # (Spearman 0.4 and 0.6 in the first file, 0.8 in the second)
+    first = _seed_rows(dt, [0, 1], [0.2, 0.4], [0.5, 1e-5], rho=(0.5, 0.1))
+    dt.write_rows(first, tmp_path / "s01.csv")
+    dt.write_rows(_seed_rows(dt, [2], [0.9], [0.3], scale=4.0, rho=(0.8, 0.0)), tmp_path / "s2.csv")
     out = tmp_path / "all.csv"
     assert main(["distance-table", "--combine", str(tmp_path / "s01.csv"),
                  str(tmp_path / "s2.csv"), "--out", str(out)]) == 0  # fmt: skip
@@ -600,20 +603,27 @@ def test_distance_table_combines_disjoint_seed_files_exactly(tmp_path, capsys):
     assert adm["ratio_std"] == pytest.approx(np.std([0.2, 0.4, 0.9]))
     assert adm["latent_spread"] == 1e-5 and adm["seeds"] == "0 1 2"
     assert adm["settings"] == "recipe release"
+    # weighted by each file's seeds: (2 x 1 + 4) / 3, and the Spearman of 0.4, 0.6, 0.8
+    assert (adm["d_ab"], adm["d_ac"], adm["updates"]) == pytest.approx((2.0, 4.0, 200.0))
+    assert adm["geodesic_spearman"] == pytest.approx(0.6)
+    assert adm["geodesic_spearman_std"] == pytest.approx(np.std([0.4, 0.6, 0.8]))
     printed = capsys.readouterr().out
     assert (
-        "| adm | 1 | 2 | 0.500 +/- 0.294 |" in printed and "Collapsed encoder (vae, adm)" in printed
+        "| adm | 2 | 4 | 0.500 +/- 0.294 |" in printed and "Collapsed encoder (vae, adm)" in printed
     )
     # the same seed twice, a file without the seeds column, and --out onto an input: refused
     dt.write_rows(_seed_rows(dt, [2], [0.1], [0.3]), tmp_path / "again.csv")
     old = tmp_path / "old.csv"
     old.write_text("metric,ratio\nadm,0.3\n")
+    bad = tmp_path / "bad.csv"
+    bad.write_text((tmp_path / "again.csv").read_text().replace("0.1", "zero point one", 1))
     dt.write_rows(_seed_rows(dt, [3], [0.1], [0.3], "recipe paper"), tmp_path / "other.csv")
     for args, message in (
         ([tmp_path / "s2.csv", tmp_path / "again.csv"], "the files share seeds"),
         ([tmp_path / "s2.csv", tmp_path / "other.csv"], "made with different settings"),
         ([tmp_path / "s2.csv", old], "is not a distance-table CSV with a seeds column"),
         ([tmp_path / "s2.csv", "--out", tmp_path / "s2.csv"], "is one of the files to combine"),
+        ([bad], "has a malformed cell"),
     ):
         before = (tmp_path / "s2.csv").read_bytes()
         assert main(["distance-table", "--combine", *map(str, args)]) == 2

@@ -294,8 +294,9 @@ def test_posterior_init_std_sets_the_starting_posterior_std():
     assert small.median().item() == pytest.approx(0.02, rel=0.3)
     default = posterior_std({})
     assert 0.5 < default.median().item() < 2.0  # PyTorch's default init: std ~1
-    with pytest.raises(LatentnnError, match="posterior_init_std must be finite and >= 0"):
-        make_config("debug", {"env.task": "fake", "latent.posterior_init_std": -1.0})
+    for bad in (-1.0, 1e-4, 100.0):  # outside the log-std clamp the std could never move
+        with pytest.raises(LatentnnError, match="posterior_init_std must be 0 .off. or inside"):
+            make_config("debug", {"env.task": "fake", "latent.posterior_init_std": bad})
 
 
 @pytest.mark.parametrize(

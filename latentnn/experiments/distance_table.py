@@ -384,13 +384,16 @@ def distance_table(
         if log:
             log(f"seed {seed}: done in {time.perf_counter() - t0:.0f} s")
 
+    # what made the table: the data, and every latent field the preset, recipe and
+    # overrides resolved away from LatentConfig's defaults (typed, so "100" == "100.0")
+    default = vars(LatentConfig())
     settings = "; ".join(
         [
-            f"preset {preset}", f"recipe {recipe}", f"image {image_size}", f"cameras {cameras}",
-            f"max_updates {max_updates}", f"random {num_random} x {random_len}",
-            f"scripted {num_scripted}", f"pairs {num_pairs}",
+            f"preset {preset}", f"image {image_size}", f"cameras {cameras}",
+            f"random {num_random} x {random_len}", f"scripted {num_scripted}",
+            f"pairs {num_pairs}",
             "states " + " ".join(f"{k}={x:g},{y:g}" for k, (x, y) in states.items()),
-            *(f"{k}={v}" for k, v in sorted((overrides or {}).items())),
+            *(f"latent.{k}={v!r}" for k, v in sorted(vars(cfg).items()) if v != default[k]),
         ]
     )  # fmt: skip
     rows = []
@@ -457,6 +460,13 @@ def combine_tables(paths: list[Path]) -> list[dict[str, Any]]:
                 "latentnn distance-table since the column was added)"
             )
         tables.append({r["metric"]: r for r in read})
+    try:
+        return _pool(tables)
+    except (ValueError, AttributeError, TypeError) as e:
+        raise LatentnnError(f"a distance-table CSV has a malformed cell: {e}") from None
+
+
+def _pool(tables: list[dict[str, dict[str, str]]]) -> list[dict[str, Any]]:
     settings = {t["pixel"].get("settings", "") for t in tables}
     if len(settings) > 1:
         raise LatentnnError(

@@ -27,9 +27,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from latentnn.augment import center_offsets, crop_at, random_offsets
-from latentnn.config import LatentConfig, strides
+from latentnn.config import LOG_STD_MAX, LOG_STD_MIN, LatentConfig, strides
 
-LOG_STD_MIN, LOG_STD_MAX = -8.0, 4.0
 # |det A| = |1 + v.u| is floored here so a (rare) near-singular A cannot make the
 # dynamics KL infinite; the floor is far below any value seen in training.
 DET_FLOOR = 1e-6
