@@ -65,6 +65,8 @@ COLUMNS = (
     "seeds",
     "settings",
 )
+#: the columns that hold numbers (per-seed means, stds, spreads, counts)
+NUMERIC = tuple(c for c in COLUMNS if c not in ("metric", "seeds", "settings"))
 DEFAULT_OUT = Path("benchmarks/results/distance_table.csv")
 # A model whose latent means vary less than this across the data (mean per-dimension
 # std) ignores its input: its distances, and their ratio, carry no information.
@@ -473,15 +475,15 @@ def _pool(tables: list[dict[str, dict[str, str]]]) -> list[dict[str, Any]]:
             "the files were made with different settings: " + " | ".join(sorted(settings))
         )
     (setting,) = settings
-    seeds = [int(s) for t in tables for s in t["pixel"]["seeds"].split()]
+    per_file = [[int(s) for s in t["pixel"]["seeds"].split()] for t in tables]
+    seeds = sorted(s for file_seeds in per_file for s in file_seeds)
     if len(set(seeds)) != len(seeds):
-        raise LatentnnError(f"the files share seeds ({sorted(seeds)}): combine disjoint seeds")
+        raise LatentnnError(f"the files share seeds ({seeds}): combine disjoint seeds")
+    counts = [len(file_seeds) for file_seeds in per_file]
+    n = len(seeds)
     rows = []
     for m in METRICS:
-        per = [
-            (len(t[m]["seeds"].split()), {k: float(t[m][k]) for k in COLUMNS[1:-2]}) for t in tables
-        ]
-        n = sum(k for k, _ in per)
+        per = [(k, {c: float(t[m][c]) for c in NUMERIC}) for k, t in zip(counts, tables)]
         ratio, ratio_std = _pooled([(k, r["ratio"], r["ratio_std"]) for k, r in per])
         rho, rho_std = _pooled(
             [(k, r["geodesic_spearman"], r["geodesic_spearman_std"]) for k, r in per]
@@ -499,7 +501,7 @@ def _pool(tables: list[dict[str, dict[str, str]]]) -> list[dict[str, Any]]:
                 "geodesic_spearman": rho,
                 "geodesic_spearman_std": rho_std,
                 "updates": sum(k * r["updates"] for k, r in per) / n,
-                "seeds": " ".join(str(s) for s in sorted(seeds)),
+                "seeds": " ".join(map(str, seeds)),
                 "settings": setting,
             }
         )
