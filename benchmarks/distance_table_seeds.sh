@@ -3,7 +3,8 @@
 # each), then one pooled table: per-seed files NAME_seedS.{csv,log} and NAME.csv / NAME.md
 # in benchmarks/results/distance_table/. Arguments after the script name go to every
 # seed's `latentnn distance-table` (e.g. --set latent.fg_weight=100). A seed whose CSV is
-# already there is not run again.
+# already there is not run again; a stopped seed goes on from its checkpoints
+# (NAME_seedS.tmp.csv.ckpt/, every 100 updates) when the script is run again.
 #   NAME=top72_fg100_pstd001 SEEDS="0 1 2" bash benchmarks/distance_table_seeds.sh \
 #       --set latent.fg_weight=100 --set latent.posterior_init_std=0.01
 set -euo pipefail
@@ -26,7 +27,7 @@ for s in $SEEDS; do
   # a seed's CSV appears only once its run has finished (the next call skips that seed)
   ( MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=1 exec nice -n 5 .venv/bin/latentnn \
       distance-table "${common[@]}" --first-seed "$s" "$@" \
-      --out "$DIR/${NAME}_seed$s.tmp.csv" > "$DIR/${NAME}_seed$s.log" 2>&1 ) &
+      --out "$DIR/${NAME}_seed$s.tmp.csv" >> "$DIR/${NAME}_seed$s.log" 2>&1 ) &
   pids+=($!)
 done
 failed=0

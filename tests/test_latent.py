@@ -261,6 +261,44 @@ def test_trainer_stops_at_max_updates(fake_data):
     assert m["model/stop_reason"] == STOP_REASONS.index("max_updates")
 
 
+def test_trainer_resumes_a_phase_exactly_from_its_checkpoint(fake_data):
+    import copy
+
+    cfg, demos, online = fake_data
+    buf = make_buffer(demos, online)
+    lcfg = trainer_cfg(max_updates=14, eval_every=4, min_updates=100, fg_weight=10.0)
+
+    def run(resume=None, model_seed=0):
+        saved = {}
+        trainer = ModelTrainer(make_model(cfg, seed=model_seed), lcfg, channels_last=False)
+        m = trainer.fit(
+            buf,
+            np.random.default_rng(7),
+            checkpoint=lambda state: saved.setdefault(
+                state["phase"]["updates"], copy.deepcopy(state)
+            ),
+            checkpoint_every=5,
+            resume=resume,
+        )
+        return trainer, m, saved
+
+    straight, m_straight, saved = run()
+    assert sorted(saved) == [5, 10]
+    assert saved[5]["total_updates"] == 5 and len(saved[5]["phase"]["window"]) == 4
+    torch.manual_seed(99)  # the resumed phase must not depend on the RNGs' state before it
+    resumed, m_resumed, later = run(resume=saved[5], model_seed=1)
+    assert sorted(later) == [10]  # it went on from update 5
+    assert resumed.total_updates == straight.total_updates == 14
+    for (name, a), b in zip(
+        straight.model.state_dict().items(), resumed.model.state_dict().values()
+    ):
+        assert torch.equal(a, b), name
+    m_straight.pop("model/seconds"), m_resumed.pop("model/seconds")
+    assert m_resumed == m_straight
+    # evaluations at 4, 8, 12 and the last update: the best one survived the resume
+    assert math.isfinite(m_resumed["model/best_val_loss"])
+
+
 def test_trainer_split_is_held_out_and_demo_only_works(fake_data):
     cfg, demos, _ = fake_data
     buf = make_buffer(demos, [])  # only demonstrations
@@ -562,6 +600,50 @@ def test_distance_table_on_fake_maze(tmp_path, monkeypatch):
     assert {r["seeds"] for r in read} == {"3 4"}
     settings = read[0]["settings"]  # what made the file, so that files can be pooled safely
     assert "latent.max_updates=20" in settings and "latent.decoder_std=0.1" in settings
+
+
+def test_distance_table_resumes_after_a_crash_and_refuses_other_settings(tmp_path, monkeypatch):
+    from latentnn.errors import LatentnnError
+    from latentnn.experiments import distance_table as dt
+
+    monkeypatch.setattr(dt, "make_policy", lambda env, rng: FakeGoalPolicy(rng))
+    monkeypatch.setattr(dt, "random_reset_options", lambda env, rng: {})
+    kw = dict(
+        seeds=1, image_size=32, preset="debug", max_updates=20, num_random=24, random_len=8,
+        num_scripted=2, num_pairs=12, make_env_fn=lambda size, seed: FakeMaze(size, seed=seed),
+        overrides={"latent.decoder_std": 0.1}, log=None, checkpoint_every=5,
+    )  # fmt: skip
+    straight = dt.distance_table(checkpoint_dir=tmp_path / "a", **kw)
+    assert not (tmp_path / "a").exists()  # spent once the table is written
+
+    calls, crash_at = [], [13]
+    real_update = dt.ModelTrainer.update
+
+    def crashing_update(self, *a, **k):
+        calls.append(1)
+        if len(calls) == crash_at[0]:  # the ADM (trained first) dies in its 13th update
+            raise RuntimeError("power cut")
+        return real_update(self, *a, **k)
+
+    monkeypatch.setattr(dt.ModelTrainer, "update", crashing_update)
+    ckpt_dir = tmp_path / "b"
+    with pytest.raises(RuntimeError, match="power cut"):
+        dt.distance_table(checkpoint_dir=ckpt_dir, **kw)
+    ckpt = ckpt_dir / "seed0_adm.pt"
+    saved = torch.load(ckpt, weights_only=False)
+    assert not saved["done"] and saved["fit"]["phase"]["updates"] == 10
+    before = ckpt.read_bytes()
+    other = {**kw, "overrides": {"latent.decoder_std": 0.2}}
+    with pytest.raises(LatentnnError, match="other settings"):
+        dt.distance_table(checkpoint_dir=ckpt_dir, **other)
+    assert ckpt.read_bytes() == before  # refused without touching it
+
+    calls.clear()
+    crash_at[0] = -1  # power is back
+    resumed = dt.distance_table(checkpoint_dir=ckpt_dir, **kw)
+    assert len(calls) == 10 + 20  # the ADM's last 10 updates, then the whole VAE
+    assert resumed == straight
+    assert not ckpt_dir.exists()
 
 
 def _seed_rows(dt, seeds, ratios, spreads, settings="recipe release", scale=1.0, rho=(0.5, 0.0)):

@@ -307,6 +307,7 @@ def test_posterior_init_std_sets_the_starting_posterior_std():
         (["--max-updates", "0"], "--max-updates must be >= 1, got 0"),
         (["--set", "lr=1e-3"], "--set takes latent.KEY=VALUE"),
         (["--first-seed", "-1"], "first_seed >= 0"),
+        (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1, got 0"),
     ],
 )
 def test_distance_table_cli_refuses_bad_input_in_one_line(args, message, capsys, tmp_path):
@@ -316,7 +317,7 @@ def test_distance_table_cli_refuses_bad_input_in_one_line(args, message, capsys,
     assert main(["distance-table", "--out", str(out), *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0] and err[0].startswith("latentnn: error:")
-    assert not out.exists()  # refused before any work
+    assert not out.exists() and not (tmp_path / "t.csv.ckpt").exists()  # refused before any work
 
 
 def test_unknown_maze_task_is_one_clear_error():

@@ -15,13 +15,23 @@ The observation is the top-down camera alone (3 channels, as in the paper's
 figure), unless ``cameras="both"``.
 
     nice .venv/bin/latentnn distance-table --seeds 3 --image-size 72 --recipe release
+
+A table takes hours (an ADM update is ~1.5 s on one AVX2 core), so each model's
+training is checkpointed every ``checkpoint_every`` updates into ``checkpoint_dir``
+(``<out>.ckpt/`` from the CLI), one file per seed and model; running the same
+command again goes on from there, and finished models are not trained again. A
+checkpoint made with other settings or other data is refused. The folder is
+removed once the table is written.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import hashlib
 import math
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -227,13 +237,69 @@ def train_model(
     seed: int,
     device: str,
     progress: Callable[[int, dict[str, float]], None] | None = None,
+    checkpoint: Path | None = None,
+    stamp: dict[str, str] | None = None,
+    checkpoint_every: int = 100,
 ) -> tuple[LatentModel, dict[str, float]]:
+    """The model trained on ``buf``, and its ``model/*`` metrics. With ``checkpoint``
+    (a file), training resumes from it, or returns the model it holds if finished;
+    ``stamp`` (settings, data) must match the one it was written with."""
     torch.manual_seed(seed)
     model = LatentModel(cfg, (buf.obs_shape[0], image_size, image_size), crop_size=image_size)
     autocast = cpu_autocast_dtype() if torch.device(device).type == "cpu" else None
     trainer = ModelTrainer(model, cfg, device, autocast_dtype=autocast, channels_last=True)
-    metrics = trainer.fit(buf, np.random.default_rng(seed), progress=progress)
+    saved = read_model_checkpoint(checkpoint, stamp or {}) if checkpoint else None
+    if saved is not None and saved["done"]:
+        model.load_state_dict(saved["model"])
+        return model.eval(), saved["metrics"]
+
+    def save(state: dict[str, Any]) -> None:
+        write_atomic(checkpoint, {**(stamp or {}), "done": False, "fit": state})
+
+    metrics = trainer.fit(
+        buf,
+        np.random.default_rng(seed),
+        progress=progress,
+        checkpoint=save if checkpoint else None,
+        checkpoint_every=checkpoint_every,
+        resume=saved["fit"] if saved else None,
+    )
+    if checkpoint:
+        done = {"done": True, "model": model.state_dict(), "metrics": metrics}
+        write_atomic(checkpoint, {**(stamp or {}), **done})
     return model.eval(), metrics
+
+
+def write_atomic(path: Path, obj: dict[str, Any]) -> None:
+    """torch.save aside, then rename: a crash mid-write leaves the previous file."""
+    tmp = Path(f"{path}.tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def read_model_checkpoint(path: Path, stamp: dict[str, str]) -> dict[str, Any] | None:
+    if not path.exists():
+        return None
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+    except (OSError, RuntimeError, EOFError) as e:
+        raise LatentnnError(f"checkpoint {path} is unreadable ({e}); remove it") from None
+    for key, value in stamp.items():
+        if saved.get(key) != value:
+            raise LatentnnError(
+                f"checkpoint {path} was made with other {key}; remove it or use another "
+                "--checkpoint-dir"
+            )
+    return saved
+
+
+def data_digest(buf: ReplayBuffer, pair_obs: torch.Tensor) -> str:
+    """Digest of the table's data (frames, actions, pairs): a checkpoint is resumed
+    only on the data it was trained on."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in (buf.frames, buf.actions, buf.valid, pair_obs.numpy()):
+        h.update(np.ascontiguousarray(a).data)
+    return h.hexdigest()
 
 
 @torch.no_grad()
@@ -292,6 +358,8 @@ def distance_table(
     log: Callable[[str], None] | None = print,
     progress: bool = False,
     first_seed: int = 0,
+    checkpoint_dir: Path | None = None,
+    checkpoint_every: int = 100,
 ) -> list[dict[str, Any]]:
     """Rows (means over seeds ``first_seed`` .. ``first_seed + seeds - 1``), one per
     metric in ``METRICS``; also written to ``out_csv`` if given. Columns: ``COLUMNS``.
@@ -300,7 +368,8 @@ def distance_table(
     applied over ``preset`` and ``recipe``. ``cameras``: "top" keeps camera 0 (the
     whole maze, 3 channels, as in the paper's figure); "both" keeps the 6 channels
     the agent sees. ``geodesic_fn(xy1 [N, 2], xy2 [N, 2]) -> [N]`` in world
-    coordinates (default: the U-maze's ``GeodesicMap``).
+    coordinates (default: the U-maze's ``GeodesicMap``). ``checkpoint_dir``: module
+    docstring.
     """
     if cameras not in ("top", "both"):
         raise LatentnnError(f"cameras must be 'top' or 'both', got {cameras!r}")
@@ -323,17 +392,31 @@ def distance_table(
     spread: dict[str, list[float]] = {m: [] for m in METRICS}
     rho: dict[str, list[float]] = {m: [] for m in METRICS}
     updates: dict[str, list[float]] = {m: [] for m in METRICS}
+    cfg = make_config(
+        preset,
+        {
+            "env.task": "fake",  # only the latent section is used here
+            "latent.recipe": recipe,
+            "latent.max_updates": max_updates,
+            **(overrides or {}),
+        },
+    ).latent
+    # what made the table: the data, and every latent field the preset, recipe and
+    # overrides resolved away from LatentConfig's defaults (typed, so "100" == "100.0")
+    default = vars(LatentConfig())
+    settings = "; ".join(
+        [
+            f"preset {preset}", f"image {image_size}", f"cameras {cameras}",
+            f"random {num_random} x {random_len}", f"scripted {num_scripted}",
+            f"pairs {num_pairs}",
+            "states " + " ".join(f"{k}={x:g},{y:g}" for k, (x, y) in states.items()),
+            *(f"latent.{k}={v!r}" for k, v in sorted(vars(cfg).items()) if v != default[k]),
+        ]
+    )  # fmt: skip
+    if checkpoint_dir is not None:
+        Path(checkpoint_dir).mkdir(parents=True, exist_ok=True)
     for seed in range(first_seed, first_seed + seeds):
         t0 = time.perf_counter()
-        cfg = make_config(
-            preset,
-            {
-                "env.task": "fake",  # only the latent section is used here
-                "latent.recipe": recipe,
-                "latent.max_updates": max_updates,
-                **(overrides or {}),
-            },
-        ).latent
         env = make_env_fn(image_size, seed)
         rng = np.random.default_rng(seed)
         buf, obs, pairs, pair_obs = table_data(
@@ -362,11 +445,15 @@ def distance_table(
         rho["pixel"].append(spear(row_distances(pair_obs.double() / 255.0)))
 
         vae_cfg = LatentConfig(**{**vars(cfg), "dynamics_weight": 0.0, "next_recon_weight": 0.0})
-        for name, mcfg in (("vae", vae_cfg), ("adm", cfg)):
+        stamp = {"settings": settings, "data": data_digest(buf, pair_obs)}
+        # the ADM first: the model the table is about (each is seeded on its own)
+        for name, mcfg in (("adm", cfg), ("vae", vae_cfg)):
             bar = _ProgressBar(f"seed {seed} {name}", mcfg.max_updates) if progress else None
+            ckpt = Path(checkpoint_dir) / f"seed{seed}_{name}.pt" if checkpoint_dir else None
             model, metrics = train_model(
-                mcfg, buf, image_size, seed, device, bar.update if bar else None
-            )
+                mcfg, buf, image_size, seed, device, bar.update if bar else None,
+                ckpt, stamp, checkpoint_every,
+            )  # fmt: skip
             if bar:
                 bar.close()
             z = {k: model.embed(o.to(device)).cpu()[0] for k, o in obs.items()}
@@ -386,18 +473,6 @@ def distance_table(
         if log:
             log(f"seed {seed}: done in {time.perf_counter() - t0:.0f} s")
 
-    # what made the table: the data, and every latent field the preset, recipe and
-    # overrides resolved away from LatentConfig's defaults (typed, so "100" == "100.0")
-    default = vars(LatentConfig())
-    settings = "; ".join(
-        [
-            f"preset {preset}", f"image {image_size}", f"cameras {cameras}",
-            f"random {num_random} x {random_len}", f"scripted {num_scripted}",
-            f"pairs {num_pairs}",
-            "states " + " ".join(f"{k}={x:g},{y:g}" for k, (x, y) in states.items()),
-            *(f"latent.{k}={v!r}" for k, v in sorted(vars(cfg).items()) if v != default[k]),
-        ]
-    )  # fmt: skip
     rows = []
     for m in METRICS:
         d = np.asarray(per_seed[m])
@@ -424,6 +499,12 @@ def distance_table(
         )
     if out_csv is not None:
         write_rows(rows, out_csv)
+    if checkpoint_dir is not None:  # the table is written: its checkpoints are spent
+        for seed in range(first_seed, first_seed + seeds):
+            for name in LEARNED:
+                (Path(checkpoint_dir) / f"seed{seed}_{name}.pt").unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            Path(checkpoint_dir).rmdir()  # only if nothing else is in it
     return rows
 
 
@@ -581,6 +662,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--cameras", choices=("top", "both"), default="top")
     p.add_argument(
+        "--checkpoint-dir",
+        type=Path,
+        default=None,
+        help="where each model's training is checkpointed, to resume (default OUT.ckpt/)",
+    )
+    p.add_argument("--checkpoint-every", type=int, default=100, help="updates between saves")
+    p.add_argument(
         "--set", action="append", default=[], help="latent.KEY=VALUE override (repeatable)"
     )
 
@@ -596,6 +684,9 @@ def run_from_args(args: argparse.Namespace) -> int:
         return 0
     if args.max_updates < 1:
         raise LatentnnError(f"--max-updates must be >= 1, got {args.max_updates}")
+    if args.checkpoint_every < 1:
+        raise LatentnnError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    out = args.out or DEFAULT_OUT
     states = parse_states(args.states) if args.states else None
     torch.set_num_threads(args.threads)
     overrides = {}
@@ -607,7 +698,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     rows = distance_table(
         args.seeds,
         args.image_size,
-        args.out or DEFAULT_OUT,
+        out,
         preset=args.preset,
         recipe=args.recipe,
         max_updates=args.max_updates,
@@ -620,6 +711,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         overrides=overrides,
         progress=True,
         first_seed=args.first_seed,
+        checkpoint_dir=args.checkpoint_dir or Path(f"{out}.ckpt"),
+        checkpoint_every=args.checkpoint_every,
     )
     print(format_table(rows))
     return 0

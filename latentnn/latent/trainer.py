@@ -13,6 +13,12 @@ Two stopping rules (tested), chosen by ``cfg.stop_mse``:
   misses stop the phase ("plateau").
 
 ``max_updates`` caps every phase ("max_updates").
+
+A phase can be resumed: ``fit(checkpoint=f, checkpoint_every=k)`` hands ``f`` a
+state dict every ``k`` updates (model, optimizer, counters, the phase's split and
+stopping state, the numpy and torch RNG states; its tensors are the live ones, so
+save or copy it during the call), and ``fit(resume=state)`` on a
+trainer over a fresh model continues from it exactly as if never stopped (tested).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import contextlib
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -148,24 +155,41 @@ class ModelTrainer:
         rng: np.random.Generator,
         progress: Callable[[int, dict[str, float]], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
+        *,
+        checkpoint: Callable[[dict[str, Any]], None] | None = None,
+        checkpoint_every: int = 0,
+        resume: dict[str, Any] | None = None,
     ) -> dict[str, float]:
         """Train until the stopping rule (module docstring) or ``max_updates``; returns
         ``model/*`` metrics (``model/stop_reason`` = index into ``STOP_REASONS``; the name
         is in ``self.last_stop_reason``). ``progress(updates, metrics)`` is called after
         every update (e.g. a progress bar); it must not touch the model. ``should_stop()``
         is asked after every update: True ends the phase at once ("interrupted"; Ctrl-C or
-        SIGTERM must not wait for a phase of thousands of updates)."""
+        SIGTERM must not wait for a phase of thousands of updates). ``checkpoint`` and
+        ``resume``: module docstring; the torch RNG is the global one (the model's noise
+        and crops are drawn from it)."""
         cfg = self.cfg
         start = time.perf_counter()
-        train_slots, val_slots = self.split(buffer, rng)
-        if (cfg.mean_image or cfg.fg_weight > 0) and self.total_updates == 0:
-            # once, before the first update (later phases keep it: the decoder has
-            # learned relative to it); from at most 2048 training frames
-            pick = train_slots[rng.permutation(len(train_slots))[:2048]]
-            self.model.set_image_mean(buffer.gather(np.sort(pick)).obs)
-        best, misses, updates, reason = math.inf, 0, 0, "max_updates"
-        val_loss = math.nan
-        window: list[dict[str, float]] = []
+        if resume is None:
+            train_slots, val_slots = self.split(buffer, rng)
+            if (cfg.mean_image or cfg.fg_weight > 0) and self.total_updates == 0:
+                # once, before the first update (later phases keep it: the decoder has
+                # learned relative to it); from at most 2048 training frames
+                pick = train_slots[rng.permutation(len(train_slots))[:2048]]
+                self.model.set_image_mean(buffer.gather(np.sort(pick)).obs)
+            best, misses, updates, val_loss, spent = math.inf, 0, 0, math.nan, 0.0
+            window: list[dict[str, float]] = []
+        else:
+            self.model.load_state_dict(resume["model"])
+            self.optimizer.load_state_dict(resume["optimizer"])
+            self.total_updates = resume["total_updates"]
+            torch.set_rng_state(resume["torch_rng"])
+            rng.bit_generator.state = resume["numpy_rng"]
+            phase = resume["phase"]
+            train_slots, val_slots = phase["train_slots"], phase["val_slots"]
+            best, misses, updates = phase["best"], phase["misses"], phase["updates"]
+            val_loss, spent, window = phase["val_loss"], phase["seconds"], list(phase["window"])
+        reason = "max_updates"
         while updates < cfg.max_updates:
             slots = train_slots[rng.integers(0, len(train_slots), cfg.batch_size)]
             metrics = self.update(buffer, slots)
@@ -181,8 +205,7 @@ class ModelTrainer:
                 if metrics["mse"] < cfg.stop_mse:
                     reason = "mse"
                     break
-                continue
-            if updates % cfg.eval_every == 0 or updates == cfg.max_updates:
+            elif updates % cfg.eval_every == 0 or updates == cfg.max_updates:
                 val_loss = self.evaluate(buffer, val_slots)
                 if not math.isfinite(best) or val_loss < best - cfg.min_improvement * abs(best):
                     best, misses = val_loss, 0
@@ -191,6 +214,22 @@ class ModelTrainer:
                 if updates >= cfg.min_updates and misses >= cfg.patience:
                     reason = "plateau"
                     break
+            if checkpoint is not None and checkpoint_every > 0 and updates % checkpoint_every == 0:
+                checkpoint(
+                    {
+                        "model": self.model.state_dict(),
+                        "optimizer": self.optimizer.state_dict(),
+                        "total_updates": self.total_updates,
+                        "torch_rng": torch.get_rng_state(),
+                        "numpy_rng": rng.bit_generator.state,
+                        "phase": {
+                            "train_slots": train_slots, "val_slots": val_slots,
+                            "best": best, "misses": misses, "updates": updates,
+                            "val_loss": val_loss, "window": list(window),
+                            "seconds": spent + time.perf_counter() - start,
+                        },
+                    }
+                )  # fmt: skip
         if cfg.stop_mse > 0 or reason == "interrupted":  # the held-out loss once, for the log
             val_loss = best = self.evaluate(buffer, val_slots)
         self.last_stop_reason = reason
@@ -201,7 +240,7 @@ class ModelTrainer:
             "model/stop_reason": float(STOP_REASONS.index(reason)),
             "model/num_train": float(len(train_slots)),
             "model/num_val": float(len(val_slots)),
-            "model/seconds": time.perf_counter() - start,
+            "model/seconds": spent + time.perf_counter() - start,
         }
         # training metrics averaged over the last eval_every updates
         for key in window[0] if window else ():
