@@ -295,8 +295,53 @@ def test_trainer_resumes_a_phase_exactly_from_its_checkpoint(fake_data):
         assert torch.equal(a, b), name
     m_straight.pop("model/seconds"), m_resumed.pop("model/seconds")
     assert m_resumed == m_straight
-    # evaluations at 4, 8, 12 and the last update: the best one survived the resume
-    assert math.isfinite(m_resumed["model/best_val_loss"])
+
+
+class CountingLossModel(ScriptedLossModel):
+    """ScriptedLossModel whose count of training calls is part of its state_dict, so a
+    resumed phase sees the losses the uninterrupted one saw."""
+
+    def __init__(self, value) -> None:
+        super().__init__(value)
+        self.register_buffer("n", torch.zeros((), dtype=torch.long))
+
+    def loss(self, obs, action, next_obs, generator=None, kl_weight=1.0):
+        if self.training:
+            self.n += 1
+        v = self.value(int(self.n))
+        return self.w.sum() * 0 + v, {"loss": v, "recon_loss": v}
+
+
+def test_trainer_resume_keeps_the_plateau_state_and_the_metric_window(fake_data):
+    import copy
+
+    _, demos, online = fake_data
+    buf = make_buffer(demos, online)
+    # held-out losses: 1.0 at update 4 (the best), then ever worse: misses at 8, 12, 16
+    cfg = trainer_cfg(max_updates=100, eval_every=4, min_updates=0, patience=3)
+
+    def value(n):
+        return 1.0 if n <= 4 else 2.0 + 0.01 * n
+
+    saved = {}
+    trainer = ModelTrainer(CountingLossModel(value), cfg, channels_last=False)
+    straight = trainer.fit(
+        buf,
+        np.random.default_rng(0),
+        checkpoint=lambda st: saved.setdefault(st["phase"]["updates"], copy.deepcopy(st)),
+        checkpoint_every=3,
+    )
+    assert straight["model/updates"] == 16 and trainer.last_stop_reason == "plateau"
+    assert straight["model/best_val_loss"] == 1.0
+    assert straight["model/train_loss"] == pytest.approx(np.mean([2.13, 2.14, 2.15, 2.16]))
+    assert sorted(saved) == [3, 6, 9, 12, 15]
+    straight.pop("model/seconds")
+    for at, state in saved.items():  # before and after the best, between and after misses
+        again = ModelTrainer(CountingLossModel(value), cfg, channels_last=False)
+        m = again.fit(buf, np.random.default_rng(1), resume=state)
+        m.pop("model/seconds")
+        assert m == straight, at
+        assert again.last_stop_reason == "plateau"
 
 
 def test_trainer_split_is_held_out_and_demo_only_works(fake_data):
@@ -621,29 +666,49 @@ def test_distance_table_resumes_after_a_crash_and_refuses_other_settings(tmp_pat
 
     def crashing_update(self, *a, **k):
         calls.append(1)
-        if len(calls) == crash_at[0]:  # the ADM (trained first) dies in its 13th update
+        if len(calls) == crash_at[0]:
             raise RuntimeError("power cut")
         return real_update(self, *a, **k)
 
     monkeypatch.setattr(dt.ModelTrainer, "update", crashing_update)
     ckpt_dir = tmp_path / "b"
+    with pytest.raises(RuntimeError, match="power cut"):  # the ADM (trained first) dies
+        dt.distance_table(checkpoint_dir=ckpt_dir, **kw)
+    adm, vae = ckpt_dir / "seed0_adm.pt", ckpt_dir / "seed0_vae.pt"
+    saved = torch.load(adm, weights_only=False)
+    assert not saved["done"] and saved["fit"]["phase"]["updates"] == 10 and not vae.exists()
+    before = adm.read_bytes()
+    refusals = [
+        ({"overrides": {"latent.decoder_std": 0.2}}, "other settings"),
+        (
+            {"make_env_fn": lambda size, seed: FakeMaze(size, seed=seed, start_noise=0.3)},
+            "other data",
+        ),
+    ]
+    for change, message in refusals:
+        with pytest.raises(LatentnnError, match=message):
+            dt.distance_table(checkpoint_dir=ckpt_dir, **{**kw, **change})
+        assert adm.read_bytes() == before  # refused without touching it
+
+    calls.clear()
+    crash_at[0] = 10 + 7  # the ADM's last 10 updates, then the VAE dies in its 7th
     with pytest.raises(RuntimeError, match="power cut"):
         dt.distance_table(checkpoint_dir=ckpt_dir, **kw)
-    ckpt = ckpt_dir / "seed0_adm.pt"
-    saved = torch.load(ckpt, weights_only=False)
-    assert not saved["done"] and saved["fit"]["phase"]["updates"] == 10
-    before = ckpt.read_bytes()
-    other = {**kw, "overrides": {"latent.decoder_std": 0.2}}
-    with pytest.raises(LatentnnError, match="other settings"):
-        dt.distance_table(checkpoint_dir=ckpt_dir, **other)
-    assert ckpt.read_bytes() == before  # refused without touching it
+    assert torch.load(adm, weights_only=False)["done"]
+    assert torch.load(vae, weights_only=False)["fit"]["phase"]["updates"] == 5
 
     calls.clear()
     crash_at[0] = -1  # power is back
     resumed = dt.distance_table(checkpoint_dir=ckpt_dir, **kw)
-    assert len(calls) == 10 + 20  # the ADM's last 10 updates, then the whole VAE
+    assert len(calls) == 15  # the finished ADM is read back; the VAE's last 15 updates
     assert resumed == straight
     assert not ckpt_dir.exists()
+
+    mine = tmp_path / "mine"  # a folder a person made keeps what else is in it
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    assert dt.distance_table(checkpoint_dir=mine, **kw) == straight
+    assert sorted(f.name for f in mine.iterdir()) == ["notes.txt"]
 
 
 def _seed_rows(dt, seeds, ratios, spreads, settings="recipe release", scale=1.0, rho=(0.5, 0.0)):

@@ -81,6 +81,8 @@ DEFAULT_OUT = Path("benchmarks/results/distance_table.csv")
 # A model whose latent means vary less than this across the data (mean per-dimension
 # std) ignores its input: its distances, and their ratio, carry no information.
 COLLAPSED_SPREAD = 1e-3
+#: marks a checkpoint folder made by a table run (a folder a person made is left)
+MADE_MARK = ".made-by-distance-table"
 
 
 # ---- data -----------------------------------------------------------------------
@@ -242,19 +244,28 @@ def train_model(
     checkpoint_every: int = 100,
 ) -> tuple[LatentModel, dict[str, float]]:
     """The model trained on ``buf``, and its ``model/*`` metrics. With ``checkpoint``
-    (a file), training resumes from it, or returns the model it holds if finished;
-    ``stamp`` (settings, data) must match the one it was written with."""
+    (a file), training resumes from it, or returns the model it holds if finished, when
+    it was written with the same ``stamp`` (what made the data and the table), model
+    config, training code and autocast dtype; otherwise it is refused."""
     torch.manual_seed(seed)
     model = LatentModel(cfg, (buf.obs_shape[0], image_size, image_size), crop_size=image_size)
     autocast = cpu_autocast_dtype() if torch.device(device).type == "cpu" else None
     trainer = ModelTrainer(model, cfg, device, autocast_dtype=autocast, channels_last=True)
-    saved = read_model_checkpoint(checkpoint, stamp or {}) if checkpoint else None
+    if checkpoint is not None and not stamp:
+        raise ValueError("a checkpoint needs the stamp of what made it")
+    stamp = {
+        **(stamp or {}),
+        "config": repr(sorted(vars(cfg).items())),
+        "code": code_digest(),
+        "autocast": str(autocast),
+    }
+    saved = read_model_checkpoint(checkpoint, stamp) if checkpoint else None
     if saved is not None and saved["done"]:
         model.load_state_dict(saved["model"])
         return model.eval(), saved["metrics"]
 
     def save(state: dict[str, Any]) -> None:
-        write_atomic(checkpoint, {**(stamp or {}), "done": False, "fit": state})
+        write_atomic(checkpoint, {**stamp, "done": False, "fit": state})
 
     metrics = trainer.fit(
         buf,
@@ -266,15 +277,24 @@ def train_model(
     )
     if checkpoint:
         done = {"done": True, "model": model.state_dict(), "metrics": metrics}
-        write_atomic(checkpoint, {**(stamp or {}), **done})
+        write_atomic(checkpoint, {**stamp, **done})
     return model.eval(), metrics
 
 
 def write_atomic(path: Path, obj: dict[str, Any]) -> None:
-    """torch.save aside, then rename: a crash mid-write leaves the previous file."""
+    """torch.save aside, synced, then renamed: a crash or power cut at any moment
+    leaves the previous file or the new one."""
     tmp = Path(f"{path}.tmp")
-    torch.save(obj, tmp)
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)  # the rename itself
+    finally:
+        os.close(fd)
 
 
 def read_model_checkpoint(path: Path, stamp: dict[str, str]) -> dict[str, Any] | None:
@@ -282,8 +302,10 @@ def read_model_checkpoint(path: Path, stamp: dict[str, str]) -> dict[str, Any] |
         return None
     try:
         saved = torch.load(path, map_location="cpu", weights_only=False)
-    except (OSError, RuntimeError, EOFError) as e:
+    except Exception as e:  # torch.load raises several kinds on a damaged file
         raise LatentnnError(f"checkpoint {path} is unreadable ({e}); remove it") from None
+    if not isinstance(saved, dict) or "done" not in saved:
+        raise LatentnnError(f"{path} is not a distance-table checkpoint; remove it")
     for key, value in stamp.items():
         if saved.get(key) != value:
             raise LatentnnError(
@@ -291,6 +313,18 @@ def read_model_checkpoint(path: Path, stamp: dict[str, str]) -> dict[str, Any] |
                 "--checkpoint-dir"
             )
     return saved
+
+
+def code_digest() -> str:
+    """Digest of the sources that define the latent model and its training: a
+    checkpoint is not resumed by other code."""
+    import latentnn
+
+    root = Path(latentnn.__file__).parent
+    h = hashlib.blake2b(digest_size=16)
+    for path in sorted([*(root / "latent").glob("*.py"), root / "augment.py"]):
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
 def data_digest(buf: ReplayBuffer, pair_obs: torch.Tensor) -> str:
@@ -413,8 +447,9 @@ def distance_table(
             *(f"latent.{k}={v!r}" for k, v in sorted(vars(cfg).items()) if v != default[k]),
         ]
     )  # fmt: skip
-    if checkpoint_dir is not None:
-        Path(checkpoint_dir).mkdir(parents=True, exist_ok=True)
+    if checkpoint_dir is not None and not Path(checkpoint_dir).exists():
+        Path(checkpoint_dir).mkdir(parents=True)
+        (Path(checkpoint_dir) / MADE_MARK).touch()  # ours: removed with the checkpoints
     for seed in range(first_seed, first_seed + seeds):
         t0 = time.perf_counter()
         env = make_env_fn(image_size, seed)
@@ -502,9 +537,13 @@ def distance_table(
     if checkpoint_dir is not None:  # the table is written: its checkpoints are spent
         for seed in range(first_seed, first_seed + seeds):
             for name in LEARNED:
-                (Path(checkpoint_dir) / f"seed{seed}_{name}.pt").unlink(missing_ok=True)
-        with contextlib.suppress(OSError):
-            Path(checkpoint_dir).rmdir()  # only if nothing else is in it
+                for suffix in (".pt", ".pt.tmp"):
+                    (Path(checkpoint_dir) / f"seed{seed}_{name}{suffix}").unlink(missing_ok=True)
+        mark = Path(checkpoint_dir) / MADE_MARK
+        if mark.exists():  # a folder a table run made, once nothing else is in it
+            mark.unlink()
+            with contextlib.suppress(OSError):
+                Path(checkpoint_dir).rmdir()
     return rows
 
 
