@@ -248,6 +248,10 @@ class DreamerConfig:
     """lambda of the lambda-returns."""
     entropy_scale: float = 1e-4
     """Weight of the actor's entropy bonus."""
+    actor_dist: str = "trunc_normal"
+    """The actor's distribution: ``trunc_normal`` (DreamerV2's for continuous actions)
+    or ``tanh_normal`` (DreamerV1's tanh-squashed Gaussian, std 5 at the start: nearly
+    bang-bang actions; this project's dreamerv2 runs before 2026-12-17)."""
     target_every: int = 100
     """Copy the critic into its target every this many updates."""
     reward_scale: float = 0.01
@@ -803,6 +807,8 @@ def validate(cfg: Config) -> None:
         raise LatentnnError(
             f"unknown latent.recipe {cfg.latent.recipe!r}: choose one of {', '.join(RECIPES)}"
         )
+    if (dist := cfg.dreamer.actor_dist) not in ("trunc_normal", "tanh_normal"):
+        raise LatentnnError(f"dreamer.actor_dist must be trunc_normal or tanh_normal, got {dist!r}")
     if cfg.explore.match not in ("paper", "release"):
         raise LatentnnError(f"explore.match must be paper or release, got {cfg.explore.match!r}")
     if cfg.latent.decoder not in ("upsample", "broadcast"):
@@ -939,6 +945,7 @@ SAVED_BEFORE: dict[str, tuple[str, Any]] = {
     "modem.frame_stack": ("modem", 1),
     "modem.plan_used_actions": ("modem", False),
     "dreamer.act_used_actions": ("dreamerv2", False),
+    "dreamer.actor_dist": ("dreamerv2", "tanh_normal"),
 }
 
 

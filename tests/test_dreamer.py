@@ -143,3 +143,67 @@ def test_dreamer_trains_and_resumes(tmp_path, fake_demos, mode):
     assert state["counters"]["step"] == 250 and state["agent"]["num_updates"] == 50
     assert any(not torch.equal(v, before[k]) for k, v in state["agent"]["actor"].items())
     assert len(list(csv.DictReader(open(run / "eval.csv")))) >= 2
+
+
+# ---- the actor's truncated normal (DreamerV2) -------------------------------------------
+@pytest.mark.parametrize("loc, scale", [(0.0, 1.1), (0.9, 0.1), (-1.0, 0.1), (0.3, 2.1)])
+def test_truncated_normal_matches_scipy(loc, scale):
+    from scipy.stats import truncnorm
+
+    from latentnn.agent.trunc_normal import TruncatedNormal
+
+    ref = truncnorm((-1 - loc) / scale, (1 - loc) / scale, loc=loc, scale=scale)
+    dist = TruncatedNormal(torch.tensor([loc]), torch.tensor([scale]))
+    assert dist.entropy().item() == pytest.approx(ref.entropy(), abs=1e-5)
+    grid = torch.linspace(-0.999, 0.999, 7)
+    d7 = TruncatedNormal(torch.full((7,), loc), torch.full((7,), scale))
+    np.testing.assert_allclose(d7.log_prob(grid).numpy(), ref.logpdf(grid.numpy()), atol=1e-4)
+    torch.manual_seed(0)
+    big = TruncatedNormal(torch.full((20_000,), loc), torch.full((20_000,), scale))
+    x = big.rsample()
+    assert x.min() > -1 and x.max() < 1  # kept inside the bounds
+    assert x.mean().item() == pytest.approx(ref.mean(), abs=4 * ref.std() / 20_000**0.5)
+    assert x.std().item() == pytest.approx(ref.std(), rel=0.03)
+
+
+def test_truncated_normal_sample_gradients_are_those_of_its_moments():
+    from scipy.stats import truncnorm
+
+    from latentnn.agent.trunc_normal import TruncatedNormal
+
+    def moment(loc, scale, k):  # E[x^k] of the truncated normal, by scipy
+        return truncnorm.moment(k, (-1 - loc) / scale, (1 - loc) / scale, loc=loc, scale=scale)
+
+    n, h, loc0, scale0 = 200_000, 1e-4, 0.2, 0.7
+    for k, wrt in ((1, "loc"), (2, "scale")):
+        loc = torch.full((n,), loc0, requires_grad=True)
+        scale = torch.full((n,), scale0, requires_grad=True)
+        torch.manual_seed(k)
+        TruncatedNormal(loc, scale).rsample().pow(k).mean().backward()
+        got = (loc if wrt == "loc" else scale).grad.sum().item()
+        if wrt == "loc":
+            want = (moment(loc0 + h, scale0, k) - moment(loc0 - h, scale0, k)) / (2 * h)
+        else:
+            want = (moment(loc0, scale0 + h, k) - moment(loc0, scale0 - h, k)) / (2 * h)
+        assert got == pytest.approx(want, abs=0.01), (k, wrt)
+
+
+def test_dreamer_actor_dists_start_as_dreamerv2_and_dreamerv1_do():
+    from latentnn.agent.dreamer import Actor
+
+    torch.manual_seed(0)
+    feat = torch.randn(2048, 8)
+    trunc, tanh = Actor(8, 2, 16), Actor(8, 2, 16, "tanh_normal")
+    a, entropy = trunc(feat)
+    assert a.shape == (2048, 2) and a.abs().max() < 1
+    # std 2 sigmoid(~0) + 0.1 ~ 1.1 on [-1, 1]: close to uniform (log 2 = 0.69 nats a dim)
+    assert 0.5 < entropy.mean().item() / 2 < 0.69
+    assert a.abs().mean().item() == pytest.approx(0.5, abs=0.08)  # spread over the range
+    mode, zero = trunc(feat, deterministic=True)
+    assert torch.equal(zero, torch.zeros(2048)) and mode.abs().max() < 1
+    b, _ = tanh(feat)
+    assert (b.abs() > 0.95).float().mean() > 0.5  # std 5 before the tanh: mostly at the bounds
+    with pytest.raises(ValueError, match="actor dist must be one of"):
+        Actor(8, 2, 16, "beta")
+    with pytest.raises(LatentnnError, match="dreamer.actor_dist must be"):
+        dreamer_config(**{"dreamer.actor_dist": "beta"})

@@ -106,10 +106,11 @@ def test_config_diff_reads_fields_an_older_checkpoint_lacks_as_defaults():
 
 
 def test_a_config_saved_before_a_behaviour_field_reads_as_it_ran():
-    """modem's frame stack and the world models' used action dims arrived with defaults
-    that change what a run of that method does: an older run's config (without them)
-    reads as it ran, so it re-reads correctly and cannot resume into the new behaviour
-    unnoticed; runs of the other methods, which ignore these fields, still resume."""
+    """modem's frame stack, the world models' used action dims and dreamerv2's actor
+    distribution arrived with defaults that change what a run of that method does: an
+    older run's config (without them) reads as it ran, so it re-reads correctly and cannot
+    resume into the new behaviour unnoticed; runs of the other methods, which ignore these
+    fields, still resume."""
     from latentnn.config import from_dict, make_config, to_dict
     from latentnn.run import config_diff
 
@@ -132,7 +133,13 @@ def test_a_config_saved_before_a_behaviour_field_reads_as_it_ran():
     assert config_diff(sac_old, sac_now) == []
     dreamer_old = to_dict(make_config("debug", {"env.task": "fake", "train.method": "dreamerv2"}))
     del dreamer_old["dreamer"]["act_used_actions"], dreamer_old["modem"]["frame_stack"]
+    del dreamer_old["dreamer"]["actor_dist"]
     assert from_dict(dreamer_old).dreamer.act_used_actions is False
+    assert from_dict(dreamer_old).dreamer.actor_dist == "tanh_normal"  # DreamerV1's, as it ran
+    dreamer_now = to_dict(make_config("debug", {"env.task": "fake", "train.method": "dreamerv2"}))
+    assert "dreamer.actor_dist: checkpoint 'tanh_normal' vs now 'trunc_normal'" in config_diff(
+        dreamer_old, dreamer_now
+    )
     assert from_dict(dreamer_old).modem.frame_stack == 2
 
 

@@ -16,10 +16,11 @@ paper's comparison):
    choice for continuous actions) plus an entropy bonus; the critic regresses the
    lambda-returns, which use a target critic copied every ``target_every`` updates.
 
-Departures from DreamerV2's release, each stated: a tanh-squashed Gaussian actor
-(DreamerV1's) instead of a truncated normal, a plain GRU cell instead of its LayerNorm
-GRU, padded convs so any power-of-two image size works, no random pre-fill (the demos
-fill the replay) and fp32 throughout.
+The actor is DreamerV2's truncated normal on [-1, 1] (``dreamer.actor_dist``; the
+tanh-squashed Gaussian of DreamerV1 is selectable). Departures from DreamerV2's release,
+each stated: a plain GRU cell instead of its LayerNorm GRU, padded convs so any
+power-of-two image size works, no random pre-fill (the demos fill the replay) and fp32
+throughout.
 """
 
 from __future__ import annotations
@@ -33,35 +34,52 @@ from torch import nn
 
 from latentnn.agent.networks import elu_mlp
 from latentnn.agent.rssm import MLP_LAYERS, WorldModel
+from latentnn.agent.trunc_normal import TruncatedNormal
 from latentnn.config import DreamerConfig
 from latentnn.replay import SeqBatch
 
 MIN_STD = 0.1  # the actor's smallest std (DreamerV1/V2)
-INIT_STD = 5.0  # softplus(raw + log(e^5 - 1)) = 5 at raw = 0 (DreamerV1)
+INIT_STD = 5.0  # tanh_normal: softplus(raw + log(e^5 - 1)) = 5 at raw = 0 (DreamerV1)
+ACTOR_DISTS = ("trunc_normal", "tanh_normal")
 
 
 class Actor(nn.Module):
-    """features -> tanh-squashed Gaussian over actions in [-1, 1]."""
+    """features -> a distribution over actions in [-1, 1]: ``trunc_normal`` (DreamerV2:
+    mean tanh(m), std 2 sigmoid(s / 2) + 0.1, truncated to [-1, 1]) or ``tanh_normal``
+    (DreamerV1: tanh of a Gaussian with mean 5 tanh(m / 5), std softplus(s + c) + 0.1,
+    5 at s = 0)."""
 
-    def __init__(self, feat_dim: int, action_dim: int, hidden: int) -> None:
+    def __init__(
+        self, feat_dim: int, action_dim: int, hidden: int, dist: str = "trunc_normal"
+    ) -> None:
         super().__init__()
+        if dist not in ACTOR_DISTS:
+            raise ValueError(f"actor dist must be one of {ACTOR_DISTS}, got {dist!r}")
+        self.dist = dist
         self.net = elu_mlp(feat_dim, hidden, 2 * action_dim, MLP_LAYERS)
         self._raw_init = float(np.log(np.exp(INIT_STD) - 1.0))
 
     def forward(
         self, feat: torch.Tensor, deterministic: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(action, log-probability of it; 0 when deterministic)."""
+        """(action, entropy of the policy at feat; 0 when deterministic). The entropy is
+        exact for trunc_normal (DreamerV2 uses the closed form), a one-sample estimate
+        -log p(action) for tanh_normal (which has none)."""
         mean, raw = self.net(feat).chunk(2, -1)
+        if self.dist == "trunc_normal":
+            dist = TruncatedNormal(torch.tanh(mean), 2 * torch.sigmoid(raw / 2) + MIN_STD)
+            if deterministic:
+                return dist.mode(), torch.zeros(feat.shape[:-1], device=feat.device)
+            return dist.rsample(), dist.entropy().sum(-1)
         mean = 5.0 * torch.tanh(mean / 5.0)
         if deterministic:
             return torch.tanh(mean), torch.zeros(feat.shape[:-1], device=feat.device)
         std = F.softplus(raw + self._raw_init) + MIN_STD
-        dist = torch.distributions.Normal(mean, std)
-        u = dist.rsample()
+        gauss = torch.distributions.Normal(mean, std)
+        u = gauss.rsample()
         a = torch.tanh(u)
-        logp = (dist.log_prob(u) - torch.log(1.0 - a.pow(2) + 1e-6)).sum(-1)
-        return a, logp
+        logp = (gauss.log_prob(u) - torch.log(1.0 - a.pow(2) + 1e-6)).sum(-1)
+        return a, -logp
 
 
 def lambda_returns(
@@ -92,7 +110,7 @@ class DreamerAgent:
         self.used = action_dim if used_action_dims is None else used_action_dims
         self.model = WorldModel(obs_shape, self.used, cfg).to(device)
         f = self.model.rssm.feat_dim
-        self.actor = Actor(f, self.used, cfg.mlp_dim).to(device)
+        self.actor = Actor(f, self.used, cfg.mlp_dim, cfg.actor_dist).to(device)
         self.critic = elu_mlp(f, cfg.mlp_dim, 1, MLP_LAYERS).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
 
@@ -203,25 +221,24 @@ class DreamerAgent:
 
     def imagine(self, h: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Roll the actor out in the prior from states (h, z) [N, .] for imag_horizon steps:
-        (features [H + 1, N, F] with the starts first, log-probabilities [H, N])."""
-        feats, logps = [torch.cat([h, z], -1)], []
+        (features [H + 1, N, F] with the starts first, the policy's entropies [H, N])."""
+        feats, entropies = [torch.cat([h, z], -1)], []
         for _ in range(self.cfg.imag_horizon):
-            a, logp = self.actor(feats[-1].detach())
+            a, entropy = self.actor(feats[-1].detach())
             h, z, _ = self.model.rssm.img_step(h, z, a)
             feats.append(torch.cat([h, z], -1))
-            logps.append(logp)
-        return torch.stack(feats), torch.stack(logps)
+            entropies.append(entropy)
+        return torch.stack(feats), torch.stack(entropies)
 
     def _update_behaviour(self, h: torch.Tensor, z: torch.Tensor) -> dict[str, float]:
         c, m = self.cfg, self.model
-        feat, logp = self.imagine(h, z)
+        feat, entropy = self.imagine(h, z)
         reward = m.reward(feat[1:]).squeeze(-1)
         discount = self.gamma * torch.sigmoid(m.cont(feat[1:]).squeeze(-1))
         value = self.critic_target(feat).squeeze(-1)
         ret = lambda_returns(reward, value, discount, c.lam)
         with torch.no_grad():  # weight of step t: the chance the episode got there
             weight = torch.cumprod(torch.cat([torch.ones_like(discount[:1]), discount[:-1]]), 0)
-        entropy = -logp
         actor_loss = -(weight * (ret + c.entropy_scale * entropy)).mean()
         actor_params = list(self.actor.parameters())
         self.actor_opt.zero_grad(set_to_none=True)
