@@ -653,9 +653,15 @@ def test_distance_table_resumes_after_a_crash_and_refuses_other_settings(tmp_pat
 
     monkeypatch.setattr(dt, "make_policy", lambda env, rng: FakeGoalPolicy(rng))
     monkeypatch.setattr(dt, "random_reset_options", lambda env, rng: {})
+    built = []  # envs built: data collected
+
+    def make_env(size, seed):
+        built.append(seed)
+        return FakeMaze(size, seed=seed)
+
     kw = dict(
         seeds=1, image_size=32, preset="debug", max_updates=20, num_random=24, random_len=8,
-        num_scripted=2, num_pairs=12, make_env_fn=lambda size, seed: FakeMaze(size, seed=seed),
+        num_scripted=2, num_pairs=12, make_env_fn=make_env,
         overrides={"latent.decoder_std": 0.1}, log=None, checkpoint_every=5,
     )  # fmt: skip
     straight = dt.distance_table(checkpoint_dir=tmp_path / "a", **kw)
@@ -675,22 +681,27 @@ def test_distance_table_resumes_after_a_crash_and_refuses_other_settings(tmp_pat
     with pytest.raises(RuntimeError, match="power cut"):  # the ADM (trained first) dies
         dt.distance_table(checkpoint_dir=ckpt_dir, **kw)
     adm, vae = ckpt_dir / "seed0_adm.pt", ckpt_dir / "seed0_vae.pt"
+    data = ckpt_dir / "seed0_data.pt"
     saved = torch.load(adm, weights_only=False)
     assert not saved["done"] and saved["fit"]["phase"]["updates"] == 10 and not vae.exists()
+    assert data.exists()  # the collected data, kept for the resume
     before = adm.read_bytes()
-    refusals = [
-        ({"overrides": {"latent.decoder_std": 0.2}}, "other settings"),
-        (
-            {"make_env_fn": lambda size, seed: FakeMaze(size, seed=seed, start_noise=0.3)},
-            "other data",
-        ),
-    ]
-    for change, message in refusals:
-        with pytest.raises(LatentnnError, match=message):
-            dt.distance_table(checkpoint_dir=ckpt_dir, **{**kw, **change})
-        assert adm.read_bytes() == before  # refused without touching it
+    with pytest.raises(LatentnnError, match="other settings"):
+        dt.distance_table(
+            checkpoint_dir=ckpt_dir, **{**kw, "overrides": {"latent.decoder_std": 0.2}}
+        )
+    assert adm.read_bytes() == before  # refused without touching it
+    # without its data file, data collected anew must be the data the model was trained on
+    kept = data.read_bytes()
+    data.unlink()
+    other_env = {"make_env_fn": lambda size, seed: FakeMaze(size, seed=seed, start_noise=0.3)}
+    with pytest.raises(LatentnnError, match="other data"):
+        dt.distance_table(checkpoint_dir=ckpt_dir, **{**kw, **other_env})
+    assert adm.read_bytes() == before
+    data.write_bytes(kept)
 
     calls.clear()
+    built.clear()
     crash_at[0] = 10 + 7  # the ADM's last 10 updates, then the VAE dies in its 7th
     with pytest.raises(RuntimeError, match="power cut"):
         dt.distance_table(checkpoint_dir=ckpt_dir, **kw)
@@ -701,6 +712,7 @@ def test_distance_table_resumes_after_a_crash_and_refuses_other_settings(tmp_pat
     crash_at[0] = -1  # power is back
     resumed = dt.distance_table(checkpoint_dir=ckpt_dir, **kw)
     assert len(calls) == 15  # the finished ADM is read back; the VAE's last 15 updates
+    assert built == []  # both resumes read the data back instead of collecting it
     assert resumed == straight
     assert not ckpt_dir.exists()
 

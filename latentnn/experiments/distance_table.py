@@ -18,10 +18,11 @@ figure), unless ``cameras="both"``.
 
 A table takes hours (an ADM update is ~1.5 s on one AVX2 core), so each model's
 training is checkpointed every ``checkpoint_every`` updates into ``checkpoint_dir``
-(``<out>.ckpt/`` from the CLI), one file per seed and model; running the same
-command again goes on from there, and finished models are not trained again. A
-checkpoint made with other settings or other data is refused. The folder is
-removed once the table is written.
+(``<out>.ckpt/`` from the CLI), one file per seed and model, beside each seed's
+collected data; running the same command again reads the data back and goes on
+from there, and finished models are not trained again. A checkpoint made with other
+settings, data, model code or dtype is refused. The folder is removed once the
+table is written.
 """
 
 from __future__ import annotations
@@ -210,6 +211,24 @@ def table_data(
 ) -> tuple[ReplayBuffer, dict[str, torch.Tensor], np.ndarray, torch.Tensor]:
     """(buffer of collected transitions, uint8 obs [1, C, H, W] of states a, b, c,
     world positions of the random pairs [P, 2, 2], their uint8 obs [P, 2, C, H, W])."""
+    scripted, rand, obs, pairs, pair_obs = table_episodes(
+        env, rng, num_random, random_len, num_scripted, cameras, states, num_pairs
+    )
+    return fill_buffer(scripted, rand), obs, pairs, pair_obs
+
+
+def table_episodes(
+    env,
+    rng: np.random.Generator,
+    num_random: int,
+    random_len: int,
+    num_scripted: int,
+    cameras: str,
+    states: dict[str, tuple[float, float]] | None = None,
+    num_pairs: int = 0,
+) -> tuple[list[Episode], list[Episode], dict[str, torch.Tensor], np.ndarray, torch.Tensor]:
+    """``table_data`` before the buffer: (scripted episodes, random episodes, obs of a,
+    b, c, pair positions, pair obs)."""
     scripted, rand = collect(env, rng, num_random, random_len, num_scripted)
     obs = {k: env.place(xy).copy() for k, xy in (states or STATES).items()}
     pairs = pair_states(rng, num_pairs)
@@ -218,7 +237,7 @@ def table_data(
         ep.obs = select_cameras(ep.obs, cameras)
     obs = {k: torch.from_numpy(select_cameras(o, cameras))[None] for k, o in obs.items()}
     pair_obs = torch.from_numpy(select_cameras(pair_obs, cameras).astype(np.uint8))
-    return fill_buffer(scripted, rand), obs, pairs, pair_obs
+    return scripted, rand, obs, pairs, pair_obs
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:
@@ -259,7 +278,7 @@ def train_model(
         "code": code_digest(),
         "autocast": str(autocast),
     }
-    saved = read_model_checkpoint(checkpoint, stamp) if checkpoint else None
+    saved = read_checkpoint(checkpoint, stamp) if checkpoint else None
     if saved is not None and saved["done"]:
         model.load_state_dict(saved["model"])
         return model.eval(), saved["metrics"]
@@ -297,7 +316,7 @@ def write_atomic(path: Path, obj: dict[str, Any]) -> None:
         os.close(fd)
 
 
-def read_model_checkpoint(path: Path, stamp: dict[str, str]) -> dict[str, Any] | None:
+def read_checkpoint(path: Path, stamp: dict[str, str]) -> dict[str, Any] | None:
     if not path.exists():
         return None
     try:
@@ -452,17 +471,29 @@ def distance_table(
         (Path(checkpoint_dir) / MADE_MARK).touch()  # ours: removed with the checkpoints
     for seed in range(first_seed, first_seed + seeds):
         t0 = time.perf_counter()
-        env = make_env_fn(image_size, seed)
-        rng = np.random.default_rng(seed)
-        buf, obs, pairs, pair_obs = table_data(
-            env, rng, num_random, random_len, num_scripted, cameras, states, num_pairs
-        )
-        if hasattr(env, "close"):
-            env.close()
+        # the seed's data, collected once: a resumed run reads it back (minutes saved)
+        data_file = Path(checkpoint_dir) / f"seed{seed}_data.pt" if checkpoint_dir else None
+        cached = read_checkpoint(data_file, {"settings": settings}) if data_file else None
+        if cached is not None:
+            scripted, rand, obs, pairs, pair_obs = cached["data"]
+            how = f"read back from {data_file}"
+        else:
+            env = make_env_fn(image_size, seed)
+            scripted, rand, obs, pairs, pair_obs = table_episodes(
+                env, np.random.default_rng(seed), num_random, random_len, num_scripted,
+                cameras, states, num_pairs,
+            )  # fmt: skip
+            if hasattr(env, "close"):
+                env.close()
+            if data_file is not None:
+                data = (scripted, rand, obs, pairs, pair_obs)
+                write_atomic(data_file, {"settings": settings, "done": True, "data": data})
+            how = f"collected in {time.perf_counter() - t0:.0f} s"
+        buf = fill_buffer(scripted, rand)
         if log:
             log(
                 f"seed {seed}: {len(buf)} transitions ({buf.num_demo_transitions} scripted), "
-                f"{num_pairs} pairs, collected in {time.perf_counter() - t0:.0f} s"
+                f"{num_pairs} pairs, {how}"
             )
         geo_pairs = geodesic_fn(pairs[:, 0], pairs[:, 1]) if num_pairs else np.zeros(0)
 
@@ -536,7 +567,7 @@ def distance_table(
         write_rows(rows, out_csv)
     if checkpoint_dir is not None:  # the table is written: its checkpoints are spent
         for seed in range(first_seed, first_seed + seeds):
-            for name in LEARNED:
+            for name in (*LEARNED, "data"):
                 for suffix in (".pt", ".pt.tmp"):
                     (Path(checkpoint_dir) / f"seed{seed}_{name}{suffix}").unlink(missing_ok=True)
         mark = Path(checkpoint_dir) / MADE_MARK
