@@ -417,6 +417,10 @@ class LatentConfig:
     """Ramp the prior KL's weight and the posterior's sampling noise linearly from 0 to 1
     over the model's first this many updates (0 = off): the model starts as a
     deterministic autoencoder."""
+    kl_hold: int = 0
+    """Hold the prior KL's weight and the sampling noise at exactly 0 for the model's
+    first this many updates, before the ``kl_warmup`` ramp (0 = no hold): a deterministic
+    autoencoder, whose collapsed state is unstable however little the code varies."""
     cov_noise: float = 0.0
     """Added to the predicted covariance: Sigma' = A Sigma A^T + cov_noise * I (release:
     0.01); keeps the dynamics KL finite when Sigma shrinks."""

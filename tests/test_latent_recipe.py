@@ -277,6 +277,17 @@ def test_kl_free_nats_and_warmup_scale_the_prior_term():
         trainer.total_updates = n
         weights.append(trainer.kl_weight())
     assert weights == [0.0, 0.5, 1.0, 1.0]
+    # a hold of 4 updates at exactly 0 before the ramp; a hold alone then steps to 1
+    for warmup, want in ((10, [0.0, 0.0, 0.0, 0.1, 0.5, 1.0]), (0, [0.0, 0.0, 1.0, 1.0, 1.0, 1.0])):
+        cfg = make_config(
+            "debug", {"env.task": "fake", "latent.kl_warmup": warmup, "latent.kl_hold": 4}
+        ).latent
+        trainer = ModelTrainer(LatentModel(cfg, (3, 16, 16), 16, 7), cfg, channels_last=False)
+        got = []
+        for n in (0, 3, 4, 5, 9, 20):
+            trainer.total_updates = n
+            got.append(trainer.kl_weight())
+        assert got == pytest.approx(want)
 
 
 def test_posterior_init_std_sets_the_starting_posterior_std():

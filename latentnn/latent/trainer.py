@@ -110,10 +110,14 @@ class ModelTrainer:
         return metrics
 
     def kl_weight(self) -> float:
-        """Weight of the prior KL at the next update: linear from 0 to 1 over the
-        model's first ``cfg.kl_warmup`` updates (all phases together), then 1."""
+        """Weight of the prior KL (and of the sampling noise) at the next update: 0 for
+        the model's first ``cfg.kl_hold`` updates (all phases together), then linear from
+        0 to 1 over ``cfg.kl_warmup`` updates, then 1."""
+        t = self.total_updates - self.cfg.kl_hold
+        if t < 0:
+            return 0.0
         warm = self.cfg.kl_warmup
-        return 1.0 if warm <= 0 else min(1.0, self.total_updates / warm)
+        return 1.0 if warm <= 0 else min(1.0, t / warm)
 
     @torch.no_grad()
     def evaluate(self, buffer: ReplayBuffer, slots: np.ndarray) -> float:
