@@ -59,7 +59,7 @@ def ball_errors(model: LatentModel, images: torch.Tensor, median: torch.Tensor) 
     """(MSE on ball pixels, MSE elsewhere) of decoder(mu(x)) for uint8 images [N, 3, H, W]."""
     x = images.float() / 255
     mask = ((x - median).abs().sum(1, keepdim=True) > 0.1).expand_as(x)
-    mu, _ = model.encode(x)
+    mu = model.embed(images)  # the encoder's own input path (less the mean image if set)
     err = (model.decode(mu).float() - x).pow(2)
     return float(err[mask].mean()), float(err[~mask].mean())
 
