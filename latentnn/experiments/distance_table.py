@@ -200,20 +200,12 @@ def render_world(env, xy: np.ndarray) -> np.ndarray:
 
 
 def table_data(
-    env,
-    rng: np.random.Generator,
-    num_random: int,
-    random_len: int,
-    num_scripted: int,
-    cameras: str,
-    states: dict[str, tuple[float, float]] | None = None,
-    num_pairs: int = 0,
+    *args: Any, **kwargs: Any
 ) -> tuple[ReplayBuffer, dict[str, torch.Tensor], np.ndarray, torch.Tensor]:
-    """(buffer of collected transitions, uint8 obs [1, C, H, W] of states a, b, c,
-    world positions of the random pairs [P, 2, 2], their uint8 obs [P, 2, C, H, W])."""
-    scripted, rand, obs, pairs, pair_obs = table_episodes(
-        env, rng, num_random, random_len, num_scripted, cameras, states, num_pairs
-    )
+    """``table_episodes`` (same arguments) with the episodes in a buffer: (buffer of
+    collected transitions, uint8 obs [1, C, H, W] of states a, b, c, world positions of
+    the random pairs [P, 2, 2], their uint8 obs [P, 2, C, H, W])."""
+    scripted, rand, obs, pairs, pair_obs = table_episodes(*args, **kwargs)
     return fill_buffer(scripted, rand), obs, pairs, pair_obs
 
 
