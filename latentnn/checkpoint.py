@@ -50,9 +50,33 @@ def find_checkpoint(run_dir: Path) -> Path | None:
 
 
 def load_state(path: Path) -> dict[str, Any]:
+    return load_file(path / "state.pt", path)
+
+
+def load_file(path: Path, name: Path | None = None) -> Any:
+    """torch.load of a file this project wrote; a damaged one (torch.load raises several
+    kinds: OSError, RuntimeError, EOFError, unpickling errors) is one clear error naming
+    ``name`` (default: the file)."""
     try:
-        return torch.load(path / "state.pt", map_location="cpu", weights_only=False)
-    except (OSError, RuntimeError, EOFError) as e:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:
         raise LatentnnError(
-            f"checkpoint {path} is unreadable ({e}); remove it to start over"
+            f"checkpoint {name or path} is unreadable ({e}); remove it to start over"
         ) from None
+
+
+def save_file(path: Path, obj: Any) -> None:
+    """torch.save aside, synced, then renamed (and the rename synced): a crash or power
+    cut at any moment leaves the previous file or the new one."""
+    path = Path(path)
+    tmp = Path(f"{path}.tmp")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -347,6 +347,8 @@ class ReplayConfig:
         )
 
 
+#: dreamer.actor_dist's choices (latentnn/agent/dreamer.py's Actor)
+ACTOR_DISTS = ("trunc_normal", "tanh_normal")
 #: the clamp of the latent model's posterior log-std (latent/model.py's Encoder)
 LOG_STD_MIN, LOG_STD_MAX = -8.0, 4.0
 
@@ -811,8 +813,8 @@ def validate(cfg: Config) -> None:
         raise LatentnnError(
             f"unknown latent.recipe {cfg.latent.recipe!r}: choose one of {', '.join(RECIPES)}"
         )
-    if (dist := cfg.dreamer.actor_dist) not in ("trunc_normal", "tanh_normal"):
-        raise LatentnnError(f"dreamer.actor_dist must be trunc_normal or tanh_normal, got {dist!r}")
+    if (dist := cfg.dreamer.actor_dist) not in ACTOR_DISTS:
+        raise LatentnnError(f"dreamer.actor_dist must be {' or '.join(ACTOR_DISTS)}, got {dist!r}")
     if cfg.explore.match not in ("paper", "release"):
         raise LatentnnError(f"explore.match must be paper or release, got {cfg.explore.match!r}")
     if cfg.latent.decoder not in ("upsample", "broadcast"):

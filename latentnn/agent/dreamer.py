@@ -35,12 +35,11 @@ from torch import nn
 from latentnn.agent.networks import elu_mlp
 from latentnn.agent.rssm import MLP_LAYERS, WorldModel
 from latentnn.agent.trunc_normal import TruncatedNormal
-from latentnn.config import DreamerConfig
+from latentnn.config import ACTOR_DISTS, DreamerConfig
 from latentnn.replay import SeqBatch
 
 MIN_STD = 0.1  # the actor's smallest std (DreamerV1/V2)
 INIT_STD = 5.0  # tanh_normal: softplus(raw + log(e^5 - 1)) = 5 at raw = 0 (DreamerV1)
-ACTOR_DISTS = ("trunc_normal", "tanh_normal")
 
 
 class Actor(nn.Module):

@@ -34,7 +34,7 @@ class TruncatedNormal:
         high: float = 1.0,
         clip: float = 1e-6,
     ) -> None:
-        self.loc, self.scale, self.low, self.high, self.clip = loc, scale, low, high, clip
+        self.loc, self.low, self.high, self.clip = loc, low, high, clip
         self._loc, self._scale = loc.double(), scale.double()
         self._alpha = (low - self._loc) / self._scale
         self._beta = (high - self._loc) / self._scale

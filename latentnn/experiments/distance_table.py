@@ -32,7 +32,6 @@ import contextlib
 import csv
 import hashlib
 import math
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -41,6 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from latentnn.checkpoint import load_file, save_file
 from latentnn.config import LatentConfig, make_config
 from latentnn.demos.collect import rollout
 from latentnn.demos.episode import Episode
@@ -262,21 +262,23 @@ def train_model(
     model = LatentModel(cfg, (buf.obs_shape[0], image_size, image_size), crop_size=image_size)
     autocast = cpu_autocast_dtype() if torch.device(device).type == "cpu" else None
     trainer = ModelTrainer(model, cfg, device, autocast_dtype=autocast, channels_last=True)
-    if checkpoint is not None and not stamp:
-        raise ValueError("a checkpoint needs the stamp of what made it")
-    stamp = {
-        **(stamp or {}),
-        "config": repr(sorted(vars(cfg).items())),
-        "code": code_digest(),
-        "autocast": str(autocast),
-    }
-    saved = read_checkpoint(checkpoint, stamp) if checkpoint else None
+    saved = None
+    if checkpoint is not None:
+        if not stamp:
+            raise ValueError("a checkpoint needs the stamp of what made it")
+        stamp = {
+            **stamp,
+            "config": repr(sorted(vars(cfg).items())),
+            "code": code_digest(),
+            "autocast": str(autocast),
+        }
+        saved = read_checkpoint(checkpoint, stamp)
     if saved is not None and saved["done"]:
         model.load_state_dict(saved["model"])
         return model.eval(), saved["metrics"]
 
     def save(state: dict[str, Any]) -> None:
-        write_atomic(checkpoint, {**stamp, "done": False, "fit": state})
+        save_file(checkpoint, {**stamp, "done": False, "fit": state})
 
     metrics = trainer.fit(
         buf,
@@ -288,33 +290,16 @@ def train_model(
     )
     if checkpoint:
         done = {"done": True, "model": model.state_dict(), "metrics": metrics}
-        write_atomic(checkpoint, {**stamp, **done})
+        save_file(checkpoint, {**stamp, **done})
     return model.eval(), metrics
 
 
-def write_atomic(path: Path, obj: dict[str, Any]) -> None:
-    """torch.save aside, synced, then renamed: a crash or power cut at any moment
-    leaves the previous file or the new one."""
-    tmp = Path(f"{path}.tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)  # the rename itself
-    finally:
-        os.close(fd)
-
-
 def read_checkpoint(path: Path, stamp: dict[str, str]) -> dict[str, Any] | None:
+    """The table's checkpoint at ``path`` (None if there is none), refused unless it was
+    written with ``stamp``."""
     if not path.exists():
         return None
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # torch.load raises several kinds on a damaged file
-        raise LatentnnError(f"checkpoint {path} is unreadable ({e}); remove it") from None
+    saved = load_file(path)
     if not isinstance(saved, dict) or "done" not in saved:
         raise LatentnnError(f"{path} is not a distance-table checkpoint; remove it")
     for key, value in stamp.items():
@@ -479,7 +464,7 @@ def distance_table(
                 env.close()
             if data_file is not None:
                 data = (scripted, rand, obs, pairs, pair_obs)
-                write_atomic(data_file, {"settings": settings, "done": True, "data": data})
+                save_file(data_file, {"settings": settings, "done": True, "data": data})
             how = f"collected in {time.perf_counter() - t0:.0f} s"
         buf = fill_buffer(scripted, rand)
         if log:
@@ -503,7 +488,8 @@ def distance_table(
         rho["pixel"].append(spear(row_distances(pair_obs.double() / 255.0)))
 
         vae_cfg = LatentConfig(**{**vars(cfg), "dynamics_weight": 0.0, "next_recon_weight": 0.0})
-        stamp = {"settings": settings, "data": data_digest(buf, pair_obs)}
+        # what a checkpoint must have been made with (the data digest reads every frame)
+        stamp = {"settings": settings, "data": data_digest(buf, pair_obs)} if data_file else None
         # the ADM first: the model the table is about (each is seeded on its own)
         for name, mcfg in (("adm", cfg), ("vae", vae_cfg)):
             bar = _ProgressBar(f"seed {seed} {name}", mcfg.max_updates) if progress else None
