@@ -351,9 +351,11 @@ def write_run(
     elapsed: float = 120.0,
     crashed: bool = False,
     clock: list[float] | None = None,
+    bonus: list[float] | None = None,
 ) -> Path:
     """A run folder as `latentnn sweep` leaves it, with eval success ``success`` every
-    ``every`` steps (and ``eval/wall_clock_s`` ``clock`` when given)."""
+    ``every`` steps (and ``eval/wall_clock_s`` ``clock``, train.csv's
+    ``explore/online_bonus_rate`` ``bonus`` at the same steps, when given)."""
     run = run_dir_for(root, task, method, seed)
     run.mkdir(parents=True)
     steps = [every * (k + 1) for k in range(len(success))]
@@ -369,8 +371,9 @@ def write_run(
             w.writerow([s, p, 0.0, 10] + ([clock[k]] if clock is not None else []))
     with (run / "train.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["step", "time/steps_per_sec"])
-        w.writerows([s, 10.0] for s in steps)  # 10 steps/s -> every/10 s per row
+        w.writerow(["step", "time/steps_per_sec"] + ["explore/online_bonus_rate"] * bool(bonus))
+        for k, s in enumerate(steps):  # 10 steps/s -> every/10 s per row
+            w.writerow([s, 10.0] + ([bonus[k]] if bonus else []))
     if finished:
         done = {"step": budget, "elapsed": elapsed, "num_demos": 5, "demo_steps": 94}
         (run / "done.json").write_text(json.dumps(done))
@@ -527,6 +530,37 @@ def test_minutes_to_first_80_from_the_eval_clock(tmp_path):
     # cut at 200 steps, seed 1 never reached 0.8
     cut = {r["method"]: r for r in build_report(tmp_path, 50, max_step=200)["efficiency"]}
     assert cut["full"]["first_80_min"] == "5.0 ± 0.0 (1/2)"
+
+
+def test_bonus_selectivity_before_the_first_success_and_over_the_run(tmp_path):
+    # seed 0 first succeeds at step 300: rows 100-300 before it; seed 1 never succeeds
+    write_run(tmp_path, "maze", "full", 0, [0.0, 0.0, 0.5, 1.0], bonus=[0.9, 0.7, 0.5, 0.1])
+    write_run(tmp_path, "maze", "full", 1, [0.0, 0.0, 0.0, 0.0], bonus=[0.4, 0.4, 0.2, 0.2])
+    write_run(tmp_path, "maze", "rad", 0, [0.0, 0.0, 0.0, 1.0])  # logs no bonus
+    runs = {(r.method, r.seed): r for r in load_runs(tmp_path)}
+    assert runs["full", 0].online_bonus_before_success == pytest.approx(0.7)
+    assert runs["full", 0].online_bonus_overall == pytest.approx(0.55)
+    assert runs["full", 1].online_bonus_before_success == pytest.approx(0.3)
+    assert math.isnan(runs["rad", 0].online_bonus_before_success)
+    rep = build_report(tmp_path, 50)
+    eff = {r["method"]: r for r in rep["efficiency"]}
+    overall = f"{np.mean([0.55, 0.3]):.2f} ± {np.std([0.55, 0.3]):.2f}"
+    assert eff["full"]["online_bonus_before_success"] == "0.50 ± 0.20"
+    assert eff["full"]["online_bonus_overall"] == overall
+    assert eff["rad"]["online_bonus_overall"] == "-"
+    assert f"| maze | full | 0.50 ± 0.20 | {overall} |" in rep["markdown"]
+    assert "| maze | rad |" not in rep["markdown"].split("How selective")[1]
+    # cut at 200 steps: seed 0 has not succeeded yet, both its rows count
+    cut = {(r.method, r.seed): r for r in load_runs(tmp_path, max_step=200)}
+    assert cut["full", 0].online_bonus_before_success == pytest.approx(0.8)
+    assert cut["full", 0].online_bonus_overall == pytest.approx(0.8)
+    # the rate over training: a figure beside the eval curve, full's seeds only
+    written = {p.name for p in plot_runs(tmp_path, tmp_path / "plots")}
+    assert {"maze.png", "maze_bonus.png", "maze_bonus.csv"} <= written
+    rows = read_csv(tmp_path / "plots" / "maze_bonus.csv")
+    assert {r["method"] for r in rows} == {"full"}
+    assert [float(r["mean"]) for r in rows] == pytest.approx([0.65, 0.55, 0.35, 0.15])
+    assert {r["n"] for r in rows} == {"2"}
 
 
 def _alive(pid: int) -> bool:

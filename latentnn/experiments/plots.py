@@ -7,12 +7,15 @@ within its own evaluated step range, so a partly finished run shortens
 nothing but its own coverage (``n`` in the CSV counts the seeds at each step).
 
 Writes ``<out>/<task>.png`` and ``<out>/<task>.csv`` (columns step, method,
-mean, std, n).
+mean, std, n), and for tasks with runs that logged the exploration bonus (method
+``full``) ``<out>/<task>_bonus.png`` / ``.csv``: the bonus rate over each batch's
+online transitions (``explore/online_bonus_rate``) against env steps, the same way.
 """
 
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -20,6 +23,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only, no display
 
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 from latentnn.errors import LatentnnError  # noqa: E402
 from latentnn.experiments.results import RunResult, group, load_runs  # noqa: E402
@@ -44,11 +48,26 @@ LABELS = {
 }
 
 
-def task_curves(by_method: dict[str, list[RunResult]]) -> list[dict[str, float]]:
-    """CSV rows (step, method, mean, std, n) for one task."""
+def eval_curve(run: RunResult) -> tuple[np.ndarray, np.ndarray] | None:
+    return (run.eval_steps, run.eval_success) if len(run.eval_steps) else None
+
+
+def bonus_curve(run: RunResult) -> tuple[np.ndarray, np.ndarray] | None:
+    if run.bonus_steps is None or not len(run.bonus_steps):
+        return None
+    return run.bonus_steps, run.online_bonus_rate
+
+
+def task_curves(
+    by_method: dict[str, list[RunResult]], curve: Callable = eval_curve
+) -> list[dict[str, float]]:
+    """CSV rows (step, method, mean, std, n) for one task: each run's ``curve(run)``
+    ((steps, values) or None), methods without any left out."""
     rows = []
     for method, runs in by_method.items():
-        curves = [(r.eval_steps, r.eval_success) for r in runs if len(r.eval_steps)]
+        curves = [c for c in map(curve, runs) if c is not None]
+        if not curves:
+            continue
         grid = common_grid([c[0] for c in curves])
         mean, std, n = curve_band(curves, grid)
         for k, step in enumerate(grid):
@@ -109,15 +128,19 @@ def plot_runs(
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for task, by_method in group(runs).items():
-        rows = task_curves(by_method)
-        csv_path = out / f"{task}.csv"
-        with csv_path.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=["step", "method", "mean", "std", "n"])
-            w.writeheader()
-            w.writerows(rows)
-        written.append(csv_path)
-        if rows:
-            label = "eval success rate" + EVAL_LABELS[evals]
-            plot_task(task, rows, out / f"{task}.png", label)
-            written.append(out / f"{task}.png")
+        figures = [(task, eval_curve, "eval success rate" + EVAL_LABELS[evals])]
+        if task_curves(by_method, bonus_curve):
+            label = "online transitions with the bonus"
+            figures.append((f"{task}_bonus", bonus_curve, label))
+        for name, curve, label in figures:
+            rows = task_curves(by_method, curve)
+            csv_path = out / f"{name}.csv"
+            with csv_path.open("w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=["step", "method", "mean", "std", "n"])
+                w.writeheader()
+                w.writerows(rows)
+            written.append(csv_path)
+            if rows:
+                plot_task(task, rows, out / f"{name}.png", label)
+                written.append(out / f"{name}.png")
     return written

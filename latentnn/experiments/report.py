@@ -86,6 +86,8 @@ def run_rows(runs: list[RunResult]) -> list[dict[str, Any]]:
                 "first_80_step": r.first_80_step,
                 "convergence_step": r.convergence_step,
                 "lowest_after_80": r.lowest_after_80,
+                "online_bonus_before_success": r.online_bonus_before_success,
+                "online_bonus_overall": r.online_bonus_overall,
                 "elapsed_s": r.elapsed,
                 "elapsed_estimated": r.elapsed_estimated,
                 "num_demos": r.num_demos,
@@ -176,6 +178,10 @@ def build_report(
                     "wall_clock_estimated": any(r.elapsed_estimated for r in fin),
                     "held": _held(lows),
                     "lowest_after_80": "/".join(f"{v:.2f}" for v in lows) or "-",
+                    "online_bonus_before_success": _pm(
+                        [r.online_bonus_before_success for r in fin]
+                    ),
+                    "online_bonus_overall": _pm([r.online_bonus_overall for r in fin]),
                 }
             )
 
@@ -367,6 +373,31 @@ def _markdown(
         ("task", "method", f"held >= {HOLD_FLOOR}", "lowest success after the first >= 80%"),
         [(r["task"], r["method"], r["held"], r["lowest_after_80"]) for r in rep["efficiency"]],
     )
+    bonus_rows = [r for r in rep["efficiency"] if r["online_bonus_overall"] != "-"]
+    if bonus_rows:
+        out += [
+            "## How selective the exploration bonus was",
+            "",
+            "Fraction of each sampled batch's online (non-demo) transitions that got the "
+            "bonus (`explore/online_bonus_rate` in train.csv), averaged over the logged rows "
+            "up to the first successful evaluation (all rows for a run that never succeeded) "
+            "and over the whole run; mean ± std over the finished runs. A bonus that fires "
+            "on most online transitions before any success does not tell the agent where "
+            "the demonstrations went.",
+            "",
+        ]
+        out += _table(
+            ("task", "method", "online bonus rate before the first success", "over the run"),
+            [
+                (
+                    r["task"],
+                    r["method"],
+                    r["online_bonus_before_success"],
+                    r["online_bonus_overall"],
+                )
+                for r in bonus_rows
+            ],
+        )
     pending = [r for r in runs if not r.finished]
     out += ["## Unfinished runs", ""]
     if not pending:

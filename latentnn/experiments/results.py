@@ -52,6 +52,12 @@ class RunResult:
     """Folders above a sweep's ``task/method/seedN`` under the report root (e.g. ``lr3e-4``
     for ``root/lr3e-4/lift/rad+is+vc/seed0``): runs of one method made with different
     settings are told apart by it."""
+    bonus_steps: np.ndarray | None = None
+    """int64 [T]: env step of each train.csv row that logged the exploration bonus's
+    rates (method ``full``); None for runs without them."""
+    online_bonus_rate: np.ndarray | None = None
+    """float64 [T]: ``explore/online_bonus_rate`` at those rows: the fraction of each
+    sampled batch's online (non-demo) transitions that got the bonus."""
 
     @property
     def label(self) -> str:
@@ -91,6 +97,25 @@ class RunResult:
         return stats.steps_to_convergence(self.eval_steps, self.eval_success)
 
     @property
+    def online_bonus_before_success(self) -> float:
+        """Mean online bonus rate over the train.csv rows up to the first successful
+        evaluation (all rows if none succeeded; NaN without bonus rows): how selective the
+        bonus was while the policy had not yet found the goal (DESIGN.md "bonus")."""
+        if self.online_bonus_rate is None:
+            return math.nan
+        first = self.first_success_step
+        keep = self.bonus_steps <= first if not math.isnan(first) else slice(None)
+        rates = self.online_bonus_rate[keep]
+        return float(rates.mean()) if len(rates) else math.nan
+
+    @property
+    def online_bonus_overall(self) -> float:
+        """Mean online bonus rate over every train.csv row (NaN without bonus rows)."""
+        if self.online_bonus_rate is None or not len(self.online_bonus_rate):
+            return math.nan
+        return float(self.online_bonus_rate.mean())
+
+    @property
     def last_success(self) -> float:
         """Success rate of the last evaluation (NaN when the run has none)."""
         return float(self.eval_success[-1]) if len(self.eval_success) else math.nan
@@ -127,6 +152,9 @@ def _elapsed_from_train_csv(rows: list[dict[str, str]]) -> float | None:
     return total if prev else None
 
 
+#: train.csv's column with the bonus rate over a batch's online transitions
+BONUS_KEY = "explore/online_bonus_rate"
+
 #: which evaluation a report reads: the run's own, the authors' protocol or the averaged
 #: policy's (if logged)
 EVALS = {"ours": "eval", "release": "eval_release", "average": "eval_average"}
@@ -157,6 +185,11 @@ def load_run(path: Path, evals: str = "ours") -> RunResult | None:
     if rows and all(r.get(f"{ns}/wall_clock_s") for r in rows):
         eval_clock = np.array([float(r[f"{ns}/wall_clock_s"]) for r in rows], dtype=np.float64)
     train = _rows(path / "train.csv")
+    bonus = [r for r in train if r.get(BONUS_KEY) not in ("", None)]
+    bonus_steps = online_bonus = None
+    if bonus:
+        bonus_steps = np.array([int(float(r["step"])) for r in bonus], dtype=np.int64)
+        online_bonus = np.array([float(r[BONUS_KEY]) for r in bonus], dtype=np.float64)
     steps = max([int(float(train[-1]["step"])) if train else 0, *eval_steps.tolist(), 0])
     done = read_json(path / DONE_FILE)
     meta = read_json(path / META_FILE) or {}
@@ -189,6 +222,8 @@ def load_run(path: Path, evals: str = "ours") -> RunResult | None:
         elapsed_estimated=estimated and elapsed is not None,
         num_demos=_int_or_none(demo_info.get("num_demos")),
         demo_steps=_int_or_none(demo_info.get("demo_steps")),
+        bonus_steps=bonus_steps,
+        online_bonus_rate=online_bonus,
     )
 
 
@@ -199,6 +234,13 @@ def truncate(run: RunResult, max_step: int) -> RunResult:
     if max_step >= run.budget:
         return run
     keep = run.eval_steps <= max_step
+    bonus = {}
+    if run.bonus_steps is not None:
+        cut = run.bonus_steps <= max_step
+        bonus = {
+            "bonus_steps": run.bonus_steps[cut],
+            "online_bonus_rate": run.online_bonus_rate[cut],
+        }
     reached = run.steps >= max_step
     elapsed = run.elapsed
     if elapsed is not None and reached and run.steps > max_step:
@@ -214,6 +256,7 @@ def truncate(run: RunResult, max_step: int) -> RunResult:
         crashed=run.crashed and not reached,
         elapsed=elapsed,
         elapsed_estimated=run.elapsed_estimated or elapsed != run.elapsed,
+        **bonus,
     )
 
 
