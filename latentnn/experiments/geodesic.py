@@ -68,8 +68,12 @@ class GeodesicMap:
     def nearest_node(self, xy) -> np.ndarray:
         """int64 [...]: the free grid node nearest each world point (float [..., 2])."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        d2 = ((xy[:, None, :] - self._points[None, :, :]) ** 2).sum(-1)
-        return d2.argmin(1)
+        chunk = max(1, 2**24 // max(len(self._points), 1))  # <= ~256 MB of distances
+        out = [
+            ((xy[k : k + chunk, None, :] - self._points[None]) ** 2).sum(-1).argmin(1)
+            for k in range(0, len(xy), chunk)
+        ]
+        return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
     def distances(self, xy1, xy2) -> np.ndarray:
         """float64 [N]: geodesic distance between each pair (xy1[k], xy2[k]) of world
@@ -78,3 +82,10 @@ class GeodesicMap:
         sources, inverse = np.unique(n1, return_inverse=True)
         table = dijkstra(self._graph, directed=False, indices=sources)
         return table[inverse, n2]
+
+    def distance_to_set(self, points, targets) -> np.ndarray:
+        """float64 [N]: geodesic distance from each world point (float [N, 2]) to the
+        nearest of ``targets`` (float [M, 2]); one multi-source Dijkstra."""
+        sources = np.unique(self.nearest_node(targets))
+        table = dijkstra(self._graph, directed=False, indices=sources, min_only=True)
+        return table[self.nearest_node(points)]
