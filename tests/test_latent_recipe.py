@@ -154,12 +154,10 @@ def test_geodesic_map_on_the_u_maze():
     assert d[0] / d[1] == pytest.approx(0.106, abs=0.005)
     assert geo.free.sum() > 0 and not geo.free[len(geo.ys) // 2, len(geo.xs) // 2]  # centre wall
     # to a set of points: the nearest one's geodesic distance, for many points at once
-    # (more than one chunk of the nearest-node search)
     to_set = geo.distance_to_set(np.stack([a, c, b]), np.stack([b, c]))
     assert to_set == pytest.approx([0.5, 0.0, 0.0], abs=1e-9)
     rng = np.random.default_rng(0)
     many = rng.uniform(-1.5, 1.5, (10000, 2))  # snapped to their nearest free node
-    assert 10000 > 2**24 // len(geo._points)
     both = geo.distance_to_set(many, np.stack([b, c]))
     each = [geo.distances(np.repeat(t[None], len(many), 0), many) for t in (b, c)]
     assert both == pytest.approx(np.minimum(*each))

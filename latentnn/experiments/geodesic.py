@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
 
@@ -52,6 +53,7 @@ class GeodesicMap:
         node[self.free] = np.arange(int(self.free.sum()))
         self._node = node
         self._points = np.stack(np.meshgrid(self.xs, self.ys), -1)[self.free]  # [N, 2]
+        self._tree = cKDTree(self._points)
         src, dst, w = [], [], []
         padded = np.pad(node, 1, constant_values=-1)  # -1 = no node beyond the grid
         a = node
@@ -68,12 +70,7 @@ class GeodesicMap:
     def nearest_node(self, xy) -> np.ndarray:
         """int64 [...]: the free grid node nearest each world point (float [..., 2])."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        chunk = max(1, 2**24 // max(len(self._points), 1))  # <= ~256 MB of distances
-        out = [
-            ((xy[k : k + chunk, None, :] - self._points[None]) ** 2).sum(-1).argmin(1)
-            for k in range(0, len(xy), chunk)
-        ]
-        return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+        return self._tree.query(xy)[1].astype(np.int64)
 
     def distances(self, xy1, xy2) -> np.ndarray:
         """float64 [N]: geodesic distance between each pair (xy1[k], xy2[k]) of world
