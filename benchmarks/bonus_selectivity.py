@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     valid = np.flatnonzero(buffer.valid)
-    online = valid[valid >= buffer.num_demo_transitions]
+    online = valid[valid >= buffer.num_demo_slots]  # the ring after the demo slots
     got, next_xy = [], []
     for start in range(0, len(online), 512):
         batch = buffer.gather(online[start : start + 512])
