@@ -1,22 +1,38 @@
 #!/usr/bin/env bash
 # Long-horizon sparse maze where exploration must matter (pointmaze_medium: 11-cell
-# shortest path, 72-step episodes): rad, rad+is+vc and full, 10 scripted demos, 5 seeds,
-# cpu preset, two lanes side by side on the 2 cores (one torch thread each; lane A seeds
-# 0, 2, 4, lane B seeds 1, 3; LANES=A runs lane A alone). Seeds are the outer loop so that
-# every method has about the same number of finished seeds whenever the machine stops;
-# `latentnn sweep` is resumable: re-running this script continues where it left off (a
-# larger BUDGET extends finished runs).
+# shortest path, 72-step episodes): rad, rad+is+vc and full (and variants of full), 10
+# scripted demos, cpu preset, two lanes side by side on the 2 cores (one torch thread
+# each; lane A seeds 0, 2, 4, lane B seeds 1, 3; LANES=A runs lane A alone). Seeds are the
+# outer loop so that every method has about the same number of finished seeds whenever
+# the machine stops; `latentnn sweep` is resumable: re-running this script continues
+# where it left off (a larger BUDGET extends finished runs).
+#
+# RUNS lists `method` or `method:variant` entries, in the order each seed runs them; a
+# method's default settings go to $OUT/base, a variant's (flags in VARIANTS) to
+# $OUT/<variant>, so `latentnn report --runs $OUT` tells them apart.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-L=.venv/bin/latentnn
-BUDGET=${BUDGET:-20000}
-OUT=${OUT:-sweeps/maze_medium}
-METHODS=${METHODS:-rad+is+vc full rad}
+L=${L:-.venv/bin/latentnn}
+BUDGET=${BUDGET:-8000}
+OUT=${OUT:-sweeps/maze_medium_bonus}
+RUNS=${RUNS:-"full:full_meanimg_fg100 rad+is+vc rad full"}
+declare -A VARIANTS=(
+  # the mean image at the encoder's input and the foreground weight (the distance
+  # table's configuration, benchmarks/results/distance_table/)
+  [full_meanimg_fg100]="--latent.mean-image true --latent.fg-weight 100"
+  # the same model budget as the default over 8000 steps (2000 updates), spent in
+  # phases every 1000 env steps, so the model has seen the states the agent visits
+  [full_fresh]="--latent.model-every 1000 --latent.max-updates 250"
+)
 lane() {  # seeds...
   for s in "$@"; do
-    for m in $METHODS; do
-      nice $L sweep --tasks pointmaze_medium --methods "$m" --seeds "$s" --preset cpu \
-        --budget "$BUDGET" --num-demos 10 --out "$OUT" --demos-dir demos --workers 1
+    for entry in $RUNS; do
+      method=${entry%%:*} variant=${entry#*:}
+      [ "$variant" = "$entry" ] && variant=base
+      # shellcheck disable=SC2086  # the flags are words
+      nice $L sweep --tasks pointmaze_medium --methods "$method" --seeds "$s" --preset cpu \
+        --budget "$BUDGET" --num-demos 10 --out "$OUT/$variant" --demos-dir demos --workers 1 \
+        ${VARIANTS[$variant]:-}
     done
   done
 }
@@ -26,5 +42,5 @@ LANES=${LANES:-AB}
 [[ $LANES == *A* ]] && lane 0 2 4 &
 [[ $LANES == *B* ]] && lane 1 3 &
 wait
-$L report --runs "$OUT" --target full --out benchmarks/results/maze_medium
-$L plot --runs "$OUT" --out benchmarks/results/maze_medium
+$L report --runs "$OUT" --target "${TARGET:-full [base]}" --out benchmarks/results/maze_medium_bonus
+$L plot --runs "$OUT" --out benchmarks/results/maze_medium_bonus
