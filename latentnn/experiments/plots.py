@@ -128,12 +128,17 @@ def plot_runs(
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for task, by_method in group(runs).items():
-        figures = [(task, eval_curve, "eval success rate" + EVAL_LABELS[evals])]
-        if task_curves(by_method, bonus_curve):
-            label = "online transitions with the bonus"
-            figures.append((f"{task}_bonus", bonus_curve, label))
-        for name, curve, label in figures:
-            rows = task_curves(by_method, curve)
+        figures = [
+            (task, task_curves(by_method), "eval success rate" + EVAL_LABELS[evals]),
+            (
+                f"{task}_bonus",
+                task_curves(by_method, bonus_curve),
+                "online transitions with the bonus",
+            ),
+        ]
+        for name, rows, label in figures:
+            if name != task and not rows:
+                continue  # no run of this task logged the bonus
             csv_path = out / f"{name}.csv"
             with csv_path.open("w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=["step", "method", "mean", "std", "n"])
