@@ -84,11 +84,22 @@ def task_curves(
     return rows
 
 
+def style(method: str, methods: list[str]) -> tuple[str | None, str]:
+    """(colour, legend name) of a curve: a method's own colour, which a variant
+    (``full [lr3e-4]``) keeps when it is its method's only curve in the figure (None:
+    matplotlib's next colour)."""
+    base, _, variant = method.partition(" [")
+    alone = sum(m == base or m.startswith(base + " [") for m in methods) == 1
+    name = LABELS.get(base, base) + (f" [{variant}" if variant else "")
+    return (COLORS.get(base) if alone else None), name
+
+
 def plot_task(
     task: str, rows: list[dict[str, float]], path: Path, ylabel: str = "eval success rate"
 ) -> None:
     fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=120)
-    for method in dict.fromkeys(r["method"] for r in rows):
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for method in methods:
         pts = [r for r in rows if r["method"] == method]
         seeds = max(r["n"] for r in pts)
         # draw only where every run has data: past the end of some runs' evals the
@@ -98,8 +109,8 @@ def plot_task(
         m = [r["mean"] for r in pts]
         lo = [max(0.0, r["mean"] - r["std"]) for r in pts]
         hi = [min(1.0, r["mean"] + r["std"]) for r in pts]
-        color = COLORS.get(method)
-        label = f"{LABELS.get(method, method)} (n={seeds})"
+        color, name = style(method, methods)
+        label = f"{name} (n={seeds})"
         # dots where a single run was evaluated (with several seeds the grid is shared)
         marker = "o" if seeds == 1 else None
         (line,) = ax.plot(x, m, color=color, label=label, lw=1.6, marker=marker, ms=3)
