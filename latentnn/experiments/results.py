@@ -100,7 +100,7 @@ class RunResult:
     def online_bonus_before_success(self) -> float:
         """Mean online bonus rate over the train.csv rows up to the first successful
         evaluation (all rows if none succeeded; NaN without bonus rows): how selective the
-        bonus was while the policy had not yet found the goal (DESIGN.md "bonus")."""
+        bonus was while the policy had not yet found the goal."""
         if self.online_bonus_rate is None:
             return math.nan
         first = self.first_success_step
