@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from latentnn.checkpoint import find_checkpoint, load_state
 from latentnn.config import from_dict, set_dotted, validate
@@ -57,11 +58,7 @@ def ball_xy(frames: np.ndarray, env) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         row = (mask * rows).sum((1, 2)) / count
         col = (mask * cols).sum((1, 2)) / count
-    s, e = env.image_size, env.top_extent
-    # inverse of PointMazeEnv.world_to_pixel
-    x = ((col + 0.5) / s - 0.5) * e
-    y = (0.5 - (row + 0.5) / s) * e
-    return np.stack([x, y], -1)
+    return env.pixel_to_world(np.stack([row, col], -1))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     dist = np.full(len(got), np.nan)
     dist[seen] = geo.distance_to_set(next_xy[seen], recorded)
     straight = np.full(len(got), np.nan)
-    straight[seen] = np.sqrt(((next_xy[seen, None] - recorded[None]) ** 2).sum(-1)).min(1)
+    straight[seen] = cKDTree(recorded).query(next_xy[seen])[0]
 
     step = int(state["counters"]["step"])
     lines = [

@@ -115,6 +115,8 @@ def test_place_sets_state_and_ball_pixels(env):
         top = _ball_centroid(obs[:3])
         # orthographic camera: the ball is drawn where world_to_pixel says
         np.testing.assert_allclose(top, env.world_to_pixel(pm.d4rl_to_xy(d4rl)), atol=1.0)
+        xy = pm.d4rl_to_xy(d4rl)  # and back: pixel_to_world inverts it
+        np.testing.assert_allclose(env.pixel_to_world(env.world_to_pixel(xy)), xy, atol=1e-12)
         # the follow camera keeps the ball in the middle of its view
         np.testing.assert_allclose(_ball_centroid(obs[3:]), [SIZE / 2 - 0.5] * 2, atol=1.0)
         centroids[name] = top

@@ -422,6 +422,14 @@ class PointMazeEnv(PixelTaskEnv):
         row = (0.5 - xy[..., 1] / self.top_extent) * s - 0.5
         return np.stack([row, col], axis=-1)
 
+    def pixel_to_world(self, rowcol) -> np.ndarray:
+        """World ``xy`` of camera-0 (row, col) pixel coordinates: ``world_to_pixel``'s inverse."""
+        s, e = self.image_size, self.top_extent
+        rowcol = np.asarray(rowcol, dtype=np.float64)
+        x = ((rowcol[..., 1] + 0.5) / s - 0.5) * e
+        y = (0.5 - (rowcol[..., 0] + 0.5) / s) * e
+        return np.stack([x, y], axis=-1)
+
     # ---- PixelTaskEnv hooks -------------------------------------------------
     def _reset_sim(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
         self._point.data.time = 0.0
