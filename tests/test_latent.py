@@ -25,6 +25,7 @@ from latentnn.latent.model import (
     kl_std_normal,
     predicted_cov,
     transition_matrix,
+    upsample_conv,
 )
 from latentnn.latent.trainer import STOP_REASONS, ModelTrainer
 from latentnn.replay import Batch, ReplayBuffer
@@ -132,6 +133,27 @@ def test_transition_matrix_and_predicted_cov_hand_case():
     )
     # q has the same marginal variances as p, so KL = 0.5 (log det diag - log det full)
     assert torch.allclose(kl_same, 0.5 * (torch.log(torch.tensor(68.0)) - math.log(4.0)))
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_upsample_conv_equals_upsampling_then_the_conv(channels_last):
+    torch.manual_seed(0)
+    conv = nn.Conv2d(5, 3, 3, padding=1)
+    x = torch.randn(2, 5, 4, 6)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    x.requires_grad_(True)
+    ref = conv(torch.nn.functional.interpolate(x, scale_factor=2, mode="nearest"))
+    target = torch.randn_like(ref)
+    grads_ref = torch.autograd.grad((ref * target).sum(), (x, conv.weight, conv.bias))
+    out = upsample_conv(x, conv)
+    grads = torch.autograd.grad((out * target).sum(), (x, conv.weight, conv.bias))
+    assert out.shape == (2, 3, 8, 12)
+    assert torch.allclose(out, ref, atol=1e-5)
+    for g, g_ref in zip(grads, grads_ref):
+        assert torch.allclose(g, g_ref, atol=1e-4)
+    with pytest.raises(ValueError, match="3x3 conv"):
+        upsample_conv(x, nn.Conv2d(5, 3, 3, padding=0))
 
 
 # ---- model -----------------------------------------------------------------------

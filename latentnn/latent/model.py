@@ -135,6 +135,36 @@ def apply_transition(
 
 
 # ---- networks -----------------------------------------------------------------
+# Nearest x2 upsampling then a 3x3 conv (padding 1) is, for each of the four output
+# phases (p, q) (row and column parity), a 3x3 conv of the low-resolution map whose
+# kernel adds up the taps that read the same source pixel: K_pq = M_p W M_q^T, with
+# M_p[r, dy] = 1 when kernel row dy of output row parity p reads source row offset r.
+_PHASE_TAPS = torch.tensor(
+    [
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 1.0], [0.0, 0.0, 0.0]],  # even rows: r = -1, 0, 0
+        [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]],  # odd rows: r = 0, 0, +1
+    ]
+)
+
+
+def upsample_conv(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
+    """``conv(interpolate(x, scale_factor=2, mode="nearest"))`` for a 3x3, padding-1
+    ``conv``, computed as one conv of ``x`` with 4 x C_out channels and a pixel shuffle.
+
+    The same function and gradients (to float rounding; ``conv`` keeps its parameters),
+    without building the upsampled map. For a layer with few output channels at full
+    size (the decoders' last: 6 image channels) it is 2-4x faster on CPU, fwd + bwd, and a
+    cpu-preset model update 1.3-1.4x; for the wide inner layers it is not
+    (benchmarks/results/decoder_upsample.md).
+    """
+    if conv.kernel_size != (3, 3) or conv.padding != (1, 1) or conv.stride != (1, 1):
+        raise ValueError("upsample_conv needs a 3x3 conv with stride 1 and padding 1")
+    m = _PHASE_TAPS.to(conv.weight)
+    kernel = torch.einsum("prd,ocde,qse->opqcrs", m, conv.weight, m).flatten(0, 2)
+    bias = conv.bias.repeat_interleave(4) if conv.bias is not None else None
+    return F.pixel_shuffle(F.conv2d(x, kernel, bias, padding=1), 2)
+
+
 def _conv_block(c_in: int, c_out: int, stride: int) -> list[nn.Module]:
     # GroupNorm(1, C) is LayerNorm over (C, H, W) per image with a per-channel
     # affine: the appendix's "LayerNorm(Conv2D)", independent of the crop size
@@ -192,7 +222,8 @@ class Decoder(nn.Module):
     """D_theta: float [B, latent_dim] -> float [B, 6, H, W] (mean image, [0, 1] scale).
 
     MLP to ``decoder_channels x H/8 x W/8``, then 3 x (nearest upsample x2 + conv3x3)
-    with ReLU between; the last conv outputs the 6 image channels.
+    with ReLU between; the last conv outputs the 6 image channels (computed by
+    ``upsample_conv``).
     """
 
     def __init__(self, out_shape: tuple[int, int, int], cfg: LatentConfig) -> None:
@@ -221,7 +252,7 @@ class Decoder(nn.Module):
             x = x.contiguous(memory_format=torch.channels_last)
         x = F.relu(self.conv1(F.interpolate(x, scale_factor=2, mode="nearest")))
         x = F.relu(self.conv2(F.interpolate(x, scale_factor=2, mode="nearest")))
-        return self.conv3(F.interpolate(x, scale_factor=2, mode="nearest"))
+        return upsample_conv(x, self.conv3)
 
 
 class BroadcastDecoder(nn.Module):
@@ -260,7 +291,7 @@ class BroadcastDecoder(nn.Module):
             x = x.contiguous(memory_format=torch.channels_last)
         x = F.relu(self.conv1(F.relu(self.conv0(x))))
         x = F.relu(self.conv2(F.interpolate(x, scale_factor=2, mode="nearest")))
-        return self.conv3(F.interpolate(x, scale_factor=2, mode="nearest"))
+        return upsample_conv(x, self.conv3)
 
 
 class Dynamics(nn.Module):
