@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 
 from latentnn.checkpoint import find_checkpoint, load_state
 from latentnn.config import from_dict, set_dotted, validate
-from latentnn.envs.pointmaze import BALL_RADIUS
+from latentnn.envs.pointmaze import BALL_RADIUS, ball_pixel
 from latentnn.experiments.geodesic import GeodesicMap
 from latentnn.replay import ReplayBuffer
 from latentnn.run import build_model_stage, load_run_demos, make_task_env
@@ -48,17 +48,8 @@ BANDS = (0.25, 0.5, 1.0, 2.0, 4.0, np.inf)
 
 def ball_xy(frames: np.ndarray, env) -> np.ndarray:
     """float [N, 2] world position of the ball in uint8 frames [N, 6, H, W] (camera 0 =
-    channels 0-2): centroid of the pixels whose green clearly dominates (the ball is
-    the only green thing in the top view); NaN where none is found."""
-    rgb = frames[:, :3].astype(np.int16)
-    r, g, b = rgb[:, 0], rgb[:, 1], rgb[:, 2]
-    mask = (g > 80) & (g > r + 40) & (g > b + 40)
-    count = mask.sum((1, 2))
-    rows, cols = np.indices(mask.shape[1:])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        row = (mask * rows).sum((1, 2)) / count
-        col = (mask * cols).sum((1, 2)) / count
-    return env.pixel_to_world(np.stack([row, col], -1))
+    channels 0-2); NaN where it is not found."""
+    return env.pixel_to_world(ball_pixel(frames[:, :3]))
 
 
 def main(argv: list[str] | None = None) -> int:

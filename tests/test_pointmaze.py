@@ -40,11 +40,9 @@ def env():
 
 def _ball_centroid(rgb: np.ndarray) -> np.ndarray:
     """(row, col) centroid of the green ball in a uint8 [3, H, W] image."""
-    img = rgb.astype(int)
-    mask = (img[1] > img[0] + 20) & (img[1] > img[2] + 20)
-    assert mask.sum() > 3, "ball not visible"
-    rows, cols = np.nonzero(mask)
-    return np.array([rows.mean(), cols.mean()])
+    rowcol = pm.ball_pixel(rgb)
+    assert np.isfinite(rowcol).all(), "ball not visible"
+    return rowcol
 
 
 def test_observation_contract(env):

@@ -210,6 +210,21 @@ def free_cells(maze=None) -> list[tuple[int, int]]:
     return [(i, j) for i, row in enumerate(g) for j, wall in enumerate(row) if not wall]
 
 
+def ball_pixel(rgb: np.ndarray) -> np.ndarray:
+    """float [..., 2] (row, col) centroid of the green ball in uint8 images [..., 3, H, W]:
+    the pixels whose green clearly dominates (the ball is the only green thing in either
+    camera); NaN where none is found."""
+    img = np.asarray(rgb).astype(np.int16)
+    r, g, b = img[..., 0, :, :], img[..., 1, :, :], img[..., 2, :, :]
+    mask = (g > 80) & (g > r + 40) & (g > b + 40)
+    count = mask.sum((-2, -1))
+    rows, cols = np.indices(mask.shape[-2:])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        row = (mask * rows).sum((-2, -1)) / count
+        col = (mask * cols).sum((-2, -1)) / count
+    return np.stack([row, col], axis=-1)
+
+
 @lru_cache(maxsize=64)
 def _bfs(grid: tuple[tuple[int, ...], ...], source: tuple[int, int]) -> dict:
     dist = {source: 0}
