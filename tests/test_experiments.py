@@ -352,10 +352,12 @@ def write_run(
     crashed: bool = False,
     clock: list[float] | None = None,
     bonus: list[float] | None = None,
+    model_phases: dict[int, float] | None = None,
 ) -> Path:
     """A run folder as `latentnn sweep` leaves it, with eval success ``success`` every
     ``every`` steps (and ``eval/wall_clock_s`` ``clock``, train.csv's
-    ``explore/online_bonus_rate`` ``bonus`` at the same steps, when given)."""
+    ``explore/online_bonus_rate`` ``bonus`` at the same steps, and model.csv with
+    ``model_phases`` {env step: seconds}, when given)."""
     run = run_dir_for(root, task, method, seed)
     run.mkdir(parents=True)
     steps = [every * (k + 1) for k in range(len(success))]
@@ -374,6 +376,11 @@ def write_run(
         w.writerow(["step", "time/steps_per_sec"] + ["explore/online_bonus_rate"] * bool(bonus))
         for k, s in enumerate(steps):  # 10 steps/s -> every/10 s per row
             w.writerow([s, 10.0] + ([bonus[k]] if bonus else []))
+    if model_phases:
+        with (run / "model.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["step", "model/updates", "model/seconds"])
+            w.writerows([s, 100, sec] for s, sec in model_phases.items())
     if finished:
         done = {"step": budget, "elapsed": elapsed, "num_demos": 5, "demo_steps": 94}
         (run / "done.json").write_text(json.dumps(done))
@@ -541,16 +548,27 @@ def test_minutes_to_first_80_from_the_eval_clock(tmp_path):
 
 def test_bonus_selectivity_before_the_first_success_and_over_the_run(tmp_path):
     # seed 0 first succeeds at step 300: rows 100-300 before it; seed 1 never succeeds
-    write_run(tmp_path, "maze", "full", 0, [0.0, 0.0, 0.5, 1.0], bonus=[0.9, 0.7, 0.5, 0.1])
-    write_run(tmp_path, "maze", "full", 1, [0.0, 0.0, 0.0, 0.0], bonus=[0.4, 0.4, 0.2, 0.2])
+    # and the latent model's phases took 30 s + 18 s of seed 0's 120 s, 24 s of seed 1's
+    phases = {0: {0: 30.0, 200: 18.0}, 1: {0: 24.0}}
+    for seed, success, bonus in (
+        (0, [0.0, 0.0, 0.5, 1.0], [0.9, 0.7, 0.5, 0.1]),
+        (1, [0.0, 0.0, 0.0, 0.0], [0.4, 0.4, 0.2, 0.2]),
+    ):
+        write_run(tmp_path, "maze", "full", seed, success, bonus=bonus, model_phases=phases[seed])
     write_run(tmp_path, "maze", "rad", 0, [0.0, 0.0, 0.0, 1.0])  # logs no bonus
     runs = {(r.method, r.seed): r for r in load_runs(tmp_path)}
     assert runs["full", 0].online_bonus_before_success == pytest.approx(0.7)
     assert runs["full", 0].online_bonus_overall == pytest.approx(0.55)
     assert runs["full", 1].online_bonus_before_success == pytest.approx(0.3)
     assert math.isnan(runs["rad", 0].online_bonus_before_success)
+    assert runs["full", 0].model_share == pytest.approx(0.4)
+    assert runs["full", 1].model_share == pytest.approx(0.2)
+    assert math.isnan(runs["rad", 0].model_share)
     rep = build_report(tmp_path, 50)
     eff = {r["method"]: r for r in rep["efficiency"]}
+    assert eff["full"]["model_share"] == "0.30 ± 0.10"
+    assert eff["rad"]["model_share"] == "-"
+    assert "| 2.0 ± 0.0 | 0.30 ± 0.10 |" in rep["markdown"]  # beside the wall clock
     overall = f"{np.mean([0.55, 0.3]):.2f} ± {np.std([0.55, 0.3]):.2f}"
     assert eff["full"]["online_bonus_before_success"] == "0.50 ± 0.20"
     assert eff["full"]["online_bonus_overall"] == overall
@@ -561,6 +579,8 @@ def test_bonus_selectivity_before_the_first_success_and_over_the_run(tmp_path):
     cut = {(r.method, r.seed): r for r in load_runs(tmp_path, max_step=200)}
     assert cut["full", 0].online_bonus_before_success == pytest.approx(0.8)
     assert cut["full", 0].online_bonus_overall == pytest.approx(0.8)
+    # the phase at step 200 ran after step 200: 30 s of the first 200 steps' 60 s
+    assert cut["full", 0].model_share == pytest.approx(0.5)
     # the rate over training: a figure beside the eval curve, full's seeds only
     written = {p.name for p in plot_runs(tmp_path, tmp_path / "plots")}
     assert {"maze.png", "maze_bonus.png", "maze_bonus.csv"} <= written

@@ -90,6 +90,7 @@ def run_rows(runs: list[RunResult]) -> list[dict[str, Any]]:
                 "online_bonus_overall": r.online_bonus_overall,
                 "elapsed_s": r.elapsed,
                 "elapsed_estimated": r.elapsed_estimated,
+                "model_share": r.model_share,
                 "num_demos": r.num_demos,
                 "demo_steps": r.demo_steps,
                 "path": str(r.path),
@@ -176,6 +177,7 @@ def build_report(
                     "convergence": _reached(conv) if fin else "-",
                     "wall_clock_min": _pm([w / 60 for w in wall], 1) if wall else "-",
                     "wall_clock_estimated": any(r.elapsed_estimated for r in fin),
+                    "model_share": _pm([r.model_share for r in fin]),
                     "held": _held(lows),
                     "lowest_after_80": "/".join(f"{v:.2f}" for v in lows) or "-",
                     "online_bonus_before_success": _pm(
@@ -330,7 +332,8 @@ def _markdown(
         "first evaluation from which every later evaluation has success rate >= 0.8, with "
         "at least 3 of them. Minutes to first >= 80%: wall-clock at that evaluation (runs "
         "that log `eval/wall_clock_s`). Wall-clock: minutes per run (~ = estimated from "
-        "train.csv throughput).",
+        "train.csv throughput). Latent-model share: the fraction of that wall-clock spent in "
+        "latent-model phases (model.csv `model/seconds`; method `full`).",
         "",
     ]
     out += _table(
@@ -344,6 +347,7 @@ def _markdown(
             "minutes to first >= 80%",
             "steps to convergence",
             "wall-clock (min)",
+            "latent-model share",
         ),
         [
             (
@@ -357,6 +361,7 @@ def _markdown(
                 r["convergence"],
                 ("~" if r["wall_clock_estimated"] and r["wall_clock_min"] != "-" else "")
                 + r["wall_clock_min"],
+                r["model_share"],
             )
             for r in rep["efficiency"]
         ],

@@ -58,6 +58,11 @@ class RunResult:
     online_bonus_rate: np.ndarray | None = None
     """float64 [T]: ``explore/online_bonus_rate`` at those rows: the fraction of each
     sampled batch's online (non-demo) transitions that got the bonus."""
+    model_steps: np.ndarray | None = None
+    """int64 [P]: env step at which each latent-model phase ran (model.csv; method
+    ``full``); None for runs without a latent model."""
+    model_phase_seconds: np.ndarray | None = None
+    """float64 [P]: wall seconds of each of those phases (``model/seconds``)."""
 
     @property
     def label(self) -> str:
@@ -116,6 +121,14 @@ class RunResult:
         return float(self.online_bonus_rate.mean())
 
     @property
+    def model_share(self) -> float:
+        """Fraction of the run's wall clock spent training the latent model (NaN without
+        model phases or a known wall clock): the model's cost as a user waits for it."""
+        if self.model_phase_seconds is None or not self.elapsed:
+            return math.nan
+        return float(self.model_phase_seconds.sum() / self.elapsed)
+
+    @property
     def last_success(self) -> float:
         """Success rate of the last evaluation (NaN when the run has none)."""
         return float(self.eval_success[-1]) if len(self.eval_success) else math.nan
@@ -154,6 +167,8 @@ def _elapsed_from_train_csv(rows: list[dict[str, str]]) -> float | None:
 
 #: train.csv's column with the bonus rate over a batch's online transitions
 BONUS_KEY = "explore/online_bonus_rate"
+#: model.csv's column with the wall seconds of each latent-model phase
+MODEL_SECONDS_KEY = "model/seconds"
 
 #: which evaluation a report reads: the run's own, the authors' protocol or the averaged
 #: policy's (if logged)
@@ -190,6 +205,11 @@ def load_run(path: Path, evals: str = "ours") -> RunResult | None:
     if bonus:
         bonus_steps = np.array([int(float(r["step"])) for r in bonus], dtype=np.int64)
         online_bonus = np.array([float(r[BONUS_KEY]) for r in bonus], dtype=np.float64)
+    phases = [r for r in _rows(path / "model.csv") if r.get(MODEL_SECONDS_KEY) not in ("", None)]
+    model_steps = model_seconds = None
+    if phases:
+        model_steps = np.array([int(float(r["step"])) for r in phases], dtype=np.int64)
+        model_seconds = np.array([float(r[MODEL_SECONDS_KEY]) for r in phases])
     steps = max([int(float(train[-1]["step"])) if train else 0, *eval_steps.tolist(), 0])
     done = read_json(path / DONE_FILE)
     meta = read_json(path / META_FILE) or {}
@@ -224,6 +244,8 @@ def load_run(path: Path, evals: str = "ours") -> RunResult | None:
         demo_steps=_int_or_none(demo_info.get("demo_steps")),
         bonus_steps=bonus_steps,
         online_bonus_rate=online_bonus,
+        model_steps=model_steps,
+        model_phase_seconds=model_seconds,
     )
 
 
@@ -241,6 +263,10 @@ def truncate(run: RunResult, max_step: int) -> RunResult:
             "bonus_steps": run.bonus_steps[cut],
             "online_bonus_rate": run.online_bonus_rate[cut],
         }
+    if run.model_steps is not None:  # a phase at max_step ran before the step after it
+        cut = run.model_steps < max_step
+        bonus["model_steps"] = run.model_steps[cut]
+        bonus["model_phase_seconds"] = run.model_phase_seconds[cut]
     reached = run.steps >= max_step
     elapsed = run.elapsed
     if elapsed is not None and reached and run.steps > max_step:
