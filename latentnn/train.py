@@ -28,6 +28,9 @@ from latentnn.replay import ReplayBuffer
 EVAL_SEED_BASE = 1_000_000
 RELEASE_EVAL_SEED_BASE = 5_000_000  # release-protocol evals: other start states
 HIGH_TRAIN_SEED_BASE = 1_000_000_000  # training resets of run seeds >= 10 (below)
+# a latent-model phase offers its state every this many updates; a checkpoint is written
+# from it when train.checkpoint_minutes have passed since the last one
+PHASE_OFFER_EVERY = 10
 
 
 def train_reset_seed(seed: int, episode: int) -> int:
@@ -58,7 +61,12 @@ class ModelStage(Protocol):
     """Latent model + exploration reward: retrained on a schedule by the loop."""
 
     def fit(
-        self, buffer: ReplayBuffer, rng: np.random.Generator, progress=None, should_stop=None
+        self,
+        buffer: ReplayBuffer,
+        rng: np.random.Generator,
+        progress=None,
+        should_stop=None,
+        **resumable: Any,
     ) -> dict[str, float]: ...
     def state_dict(self) -> dict: ...
     def load_state_dict(self, state: dict) -> None: ...
@@ -211,6 +219,9 @@ class Trainer:
         self._stop: _StopFlag | None = None  # set while run() is running
         self._tick = (time.perf_counter(), 0, 0)  # (time, step, updates) of the last flush
         self._last_ckpt = (0, time.perf_counter())  # (step, time) of the last checkpoint
+        # the latent-model phase's resumable state (ModelTrainer.fit) while one runs, or
+        # after one was interrupted: a checkpoint keeps it and a resumed run goes on with it
+        self._phase: dict[str, Any] | None = None
 
     # ---- checkpoint -------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -219,6 +230,7 @@ class Trainer:
             "counters": self.counters.__dict__.copy(),
             "agent": self.agent.state_dict(),
             "model": self.model_stage.state_dict() if self.model_stage else None,
+            "latent_phase": self._phase,
             "numpy_rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
         }
@@ -228,6 +240,7 @@ class Trainer:
         self.agent.load_state_dict(state["agent"])
         if self.model_stage is not None and state.get("model") is not None:
             self.model_stage.load_state_dict(state["model"])
+            self._phase = state.get("latent_phase")
         self.rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
 
@@ -410,8 +423,8 @@ class Trainer:
         due = c.last_model_step < 0 or c.step - c.last_model_step >= self.cfg.latent.model_every
         # a phase at the end of the budget would train a model nothing uses (a resumed run
         # with a larger budget still gets it: last_model_step is unchanged)
-        if due and c.step < self.cfg.train.steps:
-            self._fit_model()
+        if self._phase is not None or (due and c.step < self.cfg.train.steps):
+            self._fit_model()  # (a phase a checkpoint left unfinished goes on first)
 
     def _fit_model(self) -> None:
         c = self.counters
@@ -433,9 +446,28 @@ class Trainer:
             )
             bar.update(updates - bar.n)
 
+        def offer(state: dict[str, Any]) -> None:
+            self._phase = state
+            minutes = (time.perf_counter() - self._last_ckpt[1]) / 60
+            due = 0 < self.cfg.train.checkpoint_minutes <= minutes
+            if due and not self._stop_requested() and self._may_checkpoint_in_phase():
+                self.checkpoint()
+
+        resume, self._phase = self._phase, None
+        if resume is not None:
+            self.logger.message(
+                f"step {c.step}: the latent-model phase goes on from update "
+                f"{resume['phase']['updates']}"
+            )
         try:
             metrics = self.model_stage.fit(
-                self.buffer, self.rng, progress=progress, should_stop=self._stop_requested
+                self.buffer,
+                self.rng,
+                progress=progress,
+                should_stop=self._stop_requested,
+                checkpoint=offer,
+                checkpoint_every=PHASE_OFFER_EVERY,
+                resume=resume,
             )
             code = metrics.get("model/stop_reason")
             reason = STOP_REASONS[int(code)] if code is not None else "?"
@@ -443,10 +475,18 @@ class Trainer:
                 bar.set_postfix_str(", ".join(filter(None, (bar.postfix, f"stop={reason}"))))
         finally:
             bar.close()
-        if reason != "interrupted":  # an interrupted phase is redone on --resume
-            # counted from the phase's end: in async mode the actor acts during a phase,
-            # and a phase that spans model_every steps must not start the next at once
-            c.last_model_step = c.step
+        if reason == "interrupted":
+            # self._phase holds where it stopped: a checkpoint keeps it and --resume goes
+            # on from there (its row in model.csv is written once, when it ends)
+            self.logger.message(
+                f"step {c.step}: latent model interrupted after "
+                f"{int(metrics.get('model/updates', 0))} updates"
+            )
+            return
+        self._phase = None
+        # counted from the phase's end: in async mode the actor acts during a phase,
+        # and a phase that spans model_every steps must not start the next at once
+        c.last_model_step = c.step
         self.logger.log(metrics, c.step)
         self.logger.message(
             f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "
@@ -458,6 +498,10 @@ class Trainer:
     def _during_model_phase(self) -> None:
         """Called after every latent-model update (the async learner takes in the
         actor's transitions here)."""
+
+    def _may_checkpoint_in_phase(self) -> bool:
+        """Whether a checkpoint may be written now, in a latent-model phase."""
+        return True
 
     def _evaluate(self) -> None:
         c, t_cfg = self.counters, self.cfg.train

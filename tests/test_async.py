@@ -1,5 +1,6 @@
 """The asynchronous actor/learner loop (latentnn/parallel) on the fake env."""
 
+import copy
 import os
 import signal
 import subprocess
@@ -91,6 +92,48 @@ def test_a_model_phase_does_not_stop_the_actor_unless_paused(tmp_path, fake_demo
         else:
             assert c.unowed_steps >= 50
         assert trainer.agent.num_updates == 300 - c.unowed_steps
+
+
+def test_an_async_model_phase_that_crashed_goes_on_from_its_checkpoint(tmp_path, fake_demos):
+    # a checkpoint is due at every offer (each 10 latent updates) while the actor acts on;
+    # the learner crashes after update 60 of the second phase
+    cfg = async_config(
+        **{
+            "train.method": "full",
+            "train.steps": 300,
+            "train.max_lag": 10,
+            "train.checkpoint_minutes": 1e-9,
+            "train.eval_every": 10**6,  # no evaluation the actor owes, which would hold it
+            "latent.max_updates": 80,
+            "latent.model_every": 100,
+        }
+    )
+    cfg.latent.min_updates = 1000  # no plateau stop
+    run = tmp_path / "run"
+    trainer = build_trainer(copy.deepcopy(cfg), fake_demos, run, progress=False)
+    fit = trainer.model_stage.trainer.fit
+
+    def fit_then_crash(buffer, rng, progress=None, should_stop=None, **resumable):
+        def crash_in_second_phase(updates, m):
+            if trainer.counters.last_model_step >= 0 and updates == 60:
+                raise RuntimeError("power cut")
+
+        return fit(buffer, rng, crash_in_second_phase, should_stop, **resumable)
+
+    trainer.model_stage.trainer.fit = fit_then_crash
+    with pytest.raises(RuntimeError, match="power cut"):
+        trainer.run()
+    saved = load_state(find_checkpoint(run))
+    assert saved["counters"]["last_model_step"] == 0
+    done = saved["latent_phase"]["phase"]["updates"]
+    assert 10 <= done <= 60 and saved["model"]["total_updates"] == 80 + done
+    resumed = build_trainer(copy.deepcopy(cfg), fake_demos, run, resume=True, progress=False)
+    assert resumed.run()["step"] == 300
+    phases = read_csv(run / "model.csv")
+    # the first phase, then the second once (80 updates in all), then the ones after it
+    assert int(phases[0]["step"]) == 0 and int(phases[1]["step"]) >= 100
+    assert all(float(r["model/updates"]) == 80 for r in phases)
+    assert resumed.model_stage.trainer.total_updates == 80 * len(phases)
 
 
 def test_kill_9_during_async_run_then_resume(tmp_path, fake_demos):

@@ -223,37 +223,81 @@ def test_cli_bad_input_one_line(tmp_path):
         assert len(lines) == 1 and lines[0].startswith("latentnn: error:"), res.stderr
 
 
-def test_sigterm_during_a_model_phase_ends_it_and_the_phase_is_redone_on_resume(
-    tmp_path, fake_demos
-):
-    # a phase of up to 100k updates: SIGTERM after the 5th must end it within one update
-    cfg = debug_config(
-        **{"train.method": "full", "train.steps": 400, "latent.max_updates": 100_000}
-    )
-    cfg.latent.min_updates = 100_000  # no plateau stop either
-    run = tmp_path / "run"
-    trainer = build_trainer(cfg, fake_demos, run, progress=False)
+def _phase_config(**extra):
+    """``full`` whose first phase (demos only) runs exactly 30 updates."""
+    cfg = debug_config(**{"train.method": "full", "train.steps": 400, "latent.max_updates": 30})
+    cfg.latent.min_updates = 100_000  # no plateau stop
+    for key, value in extra.items():
+        setattr(cfg.train, key, value)
+    return cfg
+
+
+def _interrupt_phase_at(trainer, update: int, how) -> None:
+    """Make ``trainer``'s model phases call ``how()`` after their update ``update``."""
     fit = trainer.model_stage.trainer.fit
 
-    def fit_then_term(buffer, rng, progress=None, should_stop=None):
-        def progress_and_term(updates, m):
-            if updates == 5:
-                os.kill(os.getpid(), signal.SIGTERM)
+    def fit_and_stop(buffer, rng, progress=None, should_stop=None, **resumable):
+        def progress_and_stop(updates, m):
+            if updates == update:
+                how()
 
-        return fit(buffer, rng, progress=progress_and_term, should_stop=should_stop)
+        return fit(buffer, rng, progress_and_stop, should_stop, **resumable)
 
-    trainer.model_stage.trainer.fit = fit_then_term
+    trainer.model_stage.trainer.fit = fit_and_stop
+
+
+def _model_weights(trainer) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in trainer.model_stage.model.state_dict().items()}
+
+
+def test_a_model_phase_stopped_by_sigterm_or_a_crash_goes_on_where_it_was_on_resume(
+    tmp_path, fake_demos
+):
+    # the reference: the first phase uninterrupted
+    ref = build_trainer(_phase_config(), fake_demos, tmp_path / "ref", progress=False)
+    ref._maybe_fit_model()
+    want, want_updates = _model_weights(ref), ref.model_stage.trainer.total_updates
+    assert want_updates == 30
+
+    # SIGTERM after update 5: the phase ends at once and the run checkpoints where it was
+    run = tmp_path / "term"
+    trainer = build_trainer(_phase_config(), fake_demos, run, progress=False)
+    _interrupt_phase_at(trainer, 5, lambda: os.kill(os.getpid(), signal.SIGTERM))
     start = time.perf_counter()
     summary = trainer.run()
     assert time.perf_counter() - start < 60
     assert summary["interrupted"] and summary["step"] == 0
-    phases = read_csv(run / "model.csv")
-    assert [float(r["model/updates"]) for r in phases] == [5.0]
-    assert phases[0]["model/stop_reason"] == "3.0"  # STOP_REASONS.index("interrupted")
-    assert find_checkpoint(run) is not None
-    # the interrupted phase does not count: a resumed run trains the model again at step 0
-    resumed = build_trainer(copy.deepcopy(cfg), fake_demos, run, resume=True, progress=False)
-    assert resumed.counters.last_model_step < 0 and resumed.counters.step == 0
+    assert not (run / "model.csv").exists()  # its row is written once it has ended
+    assert load_state(find_checkpoint(run))["latent_phase"]["phase"]["updates"] == 5
+
+    # a crash (no checkpoint at the end) after update 25, with a checkpoint due at every
+    # offer (each 10 updates): the newest checkpoint is the one at update 20
+    crash = tmp_path / "crash"
+    trainer = build_trainer(
+        _phase_config(checkpoint_minutes=1e-9), fake_demos, crash, progress=False
+    )
+
+    def boom():
+        raise RuntimeError("power cut")
+
+    _interrupt_phase_at(trainer, 25, boom)
+    with pytest.raises(RuntimeError, match="power cut"):
+        trainer.run()
+    assert load_state(find_checkpoint(crash))["latent_phase"]["phase"]["updates"] == 20
+
+    for folder, done in ((run, 5), (crash, 20)):
+        resumed = build_trainer(_phase_config(), fake_demos, folder, resume=True, progress=False)
+        assert resumed.counters.last_model_step < 0 and resumed.counters.step == 0
+        assert resumed.model_stage.trainer.total_updates == done
+        resumed._maybe_fit_model()  # goes on from `done`: the same model as uninterrupted
+        assert resumed.model_stage.trainer.total_updates == want_updates
+        got = _model_weights(resumed)
+        assert all(torch.equal(got[k], want[k]) for k in want)
+        assert resumed.counters.last_model_step == 0 and resumed._phase is None
+        resumed.logger.close()
+        phases = read_csv(folder / "model.csv")
+        assert [(r["step"], float(r["model/updates"])) for r in phases] == [("0", 30.0)]
+        assert phases[0]["model/stop_reason"] == "0.0"  # max_updates
 
 
 def test_full_with_the_release_recipe_end_to_end(tmp_path, fake_demos):

@@ -4,6 +4,7 @@ exploration reward, retrained together on the loop's schedule."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -55,11 +56,15 @@ class LatentStage:
         rng: np.random.Generator,
         progress: Callable[[int, dict[str, float]], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
+        **resumable: Any,
     ) -> dict[str, float]:
         """Train the model until its stopping rule, then re-encode the demos so the
         threshold and every later bonus use the new encoder. ``progress(updates,
-        metrics)`` is called after every update (``ModelTrainer.fit``)."""
-        metrics = self.trainer.fit(buffer, rng, progress=progress, should_stop=should_stop)
+        metrics)`` is called after every update; ``resumable``: ``checkpoint``,
+        ``checkpoint_every`` and ``resume`` (``ModelTrainer.fit``)."""
+        metrics = self.trainer.fit(
+            buffer, rng, progress=progress, should_stop=should_stop, **resumable
+        )
         self._model_changed()
         metrics["model/epsilon"] = float(self.index.epsilon)
         return metrics

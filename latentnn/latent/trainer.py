@@ -18,7 +18,9 @@ A phase can be resumed: ``fit(checkpoint=f, checkpoint_every=k)`` hands ``f`` a
 state dict every ``k`` updates (model, optimizer, counters, the phase's split and
 stopping state, the numpy and torch RNG states; its tensors are the live ones, so
 save or copy it during the call), and ``fit(resume=state)`` on a
-trainer over a fresh model continues from it exactly as if never stopped (tested).
+trainer over a fresh model continues from it exactly as if never stopped (tested). An
+interrupted phase hands ``f`` its state once more, at the update it stopped after, so it
+can go on from there.
 """
 
 from __future__ import annotations
@@ -194,6 +196,22 @@ class ModelTrainer:
             best, misses, updates = phase["best"], phase["misses"], phase["updates"]
             val_loss, spent, window = phase["val_loss"], phase["seconds"], list(phase["window"])
         reason = "max_updates"
+
+        def state() -> dict[str, Any]:
+            return {
+                "model": self.model.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "total_updates": self.total_updates,
+                "torch_rng": torch.get_rng_state(),
+                "numpy_rng": rng.bit_generator.state,
+                "phase": {
+                    "train_slots": train_slots, "val_slots": val_slots,
+                    "best": best, "misses": misses, "updates": updates,
+                    "val_loss": val_loss, "window": list(window),
+                    "seconds": spent + time.perf_counter() - start,
+                },
+            }  # fmt: skip
+
         while updates < cfg.max_updates:
             slots = train_slots[rng.integers(0, len(train_slots), cfg.batch_size)]
             metrics = self.update(buffer, slots)
@@ -204,6 +222,8 @@ class ModelTrainer:
                 progress(updates, metrics)
             if should_stop is not None and should_stop():
                 reason = "interrupted"
+                if checkpoint is not None:
+                    checkpoint(state())
                 break
             if cfg.stop_mse > 0:
                 if metrics["mse"] < cfg.stop_mse:
@@ -219,21 +239,7 @@ class ModelTrainer:
                     reason = "plateau"
                     break
             if checkpoint is not None and checkpoint_every > 0 and updates % checkpoint_every == 0:
-                checkpoint(
-                    {
-                        "model": self.model.state_dict(),
-                        "optimizer": self.optimizer.state_dict(),
-                        "total_updates": self.total_updates,
-                        "torch_rng": torch.get_rng_state(),
-                        "numpy_rng": rng.bit_generator.state,
-                        "phase": {
-                            "train_slots": train_slots, "val_slots": val_slots,
-                            "best": best, "misses": misses, "updates": updates,
-                            "val_loss": val_loss, "window": list(window),
-                            "seconds": spent + time.perf_counter() - start,
-                        },
-                    }
-                )  # fmt: skip
+                checkpoint(state())
         if cfg.stop_mse > 0 or reason == "interrupted":  # the held-out loss once, for the log
             val_loss = best = self.evaluate(buffer, val_slots)
         self.last_stop_reason = reason

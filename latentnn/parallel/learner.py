@@ -270,6 +270,11 @@ class AsyncTrainer(Trainer):
         self._drain(block=False)
         self._set_allowed()
 
+    def _may_checkpoint_in_phase(self) -> bool:
+        # as in _loop: not while the actor owes evaluations (a resumed run would
+        # evaluate that point again)
+        return self._evals_owed == 0
+
     def _shutdown_actor(self) -> None:
         """Stop the actor: ask, then terminate, then kill; each step bounded."""
         self._ch.stop.set()
