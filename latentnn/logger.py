@@ -39,14 +39,17 @@ class Logger:
         self._postfix: dict[str, str] = {}
         self._headers: dict[Path, list[str]] = {}  # CSV headers, read once per file
 
-    def truncate_after(self, step: int) -> None:
-        """Drop CSV rows with ``step`` greater than ``step`` (resume)."""
+    def truncate_after(self, step: int, also_at: tuple[str, ...] = ()) -> None:
+        """Drop CSV rows with ``step`` greater than ``step`` (resume), and in the CSVs named
+        in ``also_at`` (e.g. ``model``) the rows at ``step`` too: a latent-model phase that
+        a checkpoint left unfinished writes its row again when it ends."""
         for path in self.run_dir.glob("*.csv"):
             with path.open(newline="") as f:
                 rows = list(csv.DictReader(f))
             if not rows:
                 continue
-            kept = [r for r in rows if int(float(r["step"])) <= step]
+            last = step - 1 if path.stem in also_at else step
+            kept = [r for r in rows if int(float(r["step"])) <= last]
             with path.open("w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
                 w.writeheader()

@@ -286,7 +286,9 @@ def build_trainer(
                 f"checkpoint replay in {ckpt} does not fit this run ({e})"
             ) from None
         trainer.load_state_dict(state)
-        logger.truncate_after(trainer.counters.step)
+        logger.truncate_after(
+            trainer.counters.step, also_at=("model",) if trainer.phase_pending else ()
+        )
         logger.message(f"resumed {run_dir} at step {trainer.counters.step}")
     logger.message(
         f"latentnn: {cfg.env.task} {cfg.train.method} preset={cfg.preset} "

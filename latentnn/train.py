@@ -244,6 +244,12 @@ class Trainer:
         self.rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
 
+    @property
+    def phase_pending(self) -> bool:
+        """Whether the checkpoint this trainer resumed from left a latent-model phase
+        unfinished (the run goes on with it first)."""
+        return self._phase is not None
+
     def checkpoint(self) -> None:
         self.counters.elapsed = time.perf_counter() - self._started
         save_checkpoint(self.run_dir, self.state_dict(), self.buffer)
@@ -291,7 +297,6 @@ class Trainer:
                     while self.updates_owed():
                         self._update()
                     self._acc["time/update_ms"].append(1000 * (time.perf_counter() - t1))
-                self._maybe_fit_model()
                 if term or trunc:
                     self._end_episode(ep_return, ep_len, episode_success(info))
                     if c.episode % t_cfg.eval_every == 0:
@@ -303,6 +308,9 @@ class Trainer:
                     if self.checkpoint_due():
                         self.checkpoint()
                     obs, ep_return, ep_len = self._start_episode(), 0.0, 0
+                # after the episode's end is recorded: a checkpoint written in the phase
+                # must not leave it out
+                self._maybe_fit_model()
                 if c.step % t_cfg.log_every == 0:
                     self._flush()
                 self.logger.progress(
@@ -380,6 +388,10 @@ class Trainer:
         return obs
 
     def _stop_requested(self) -> bool:
+        return self._signalled()
+
+    def _signalled(self) -> bool:
+        """Ctrl-C or SIGTERM came."""
         return self._stop is not None and self._stop.signum is not None
 
     def _maybe_pretrain(self) -> None:
@@ -447,11 +459,16 @@ class Trainer:
             bar.update(updates - bar.n)
 
         def offer(state: dict[str, Any]) -> None:
-            self._phase = state
+            # its tensors are the live ones: kept only while a checkpoint is written from
+            # it, or once the phase has stopped for a signal (no update comes after that)
+            if self._signalled():
+                self._phase = state
+                return
             minutes = (time.perf_counter() - self._last_ckpt[1]) / 60
-            due = 0 < self.cfg.train.checkpoint_minutes <= minutes
-            if due and not self._stop_requested() and self._may_checkpoint_in_phase():
+            if 0 < self.cfg.train.checkpoint_minutes <= minutes and self._may_checkpoint_in_phase():
+                self._phase = state
                 self.checkpoint()
+                self._phase = None
 
         resume, self._phase = self._phase, None
         if resume is not None:
@@ -475,18 +492,19 @@ class Trainer:
                 bar.set_postfix_str(", ".join(filter(None, (bar.postfix, f"stop={reason}"))))
         finally:
             bar.close()
-        if reason == "interrupted":
-            # self._phase holds where it stopped: a checkpoint keeps it and --resume goes
-            # on from there (its row in model.csv is written once, when it ends)
+        if reason == "interrupted" and self._signalled():
+            # self._phase holds where it stopped: the checkpoint at the end keeps it and
+            # --resume goes on from there (its model.csv row is written when it ends)
             self.logger.message(
                 f"step {c.step}: latent model interrupted after "
                 f"{int(metrics.get('model/updates', 0))} updates"
             )
             return
         self._phase = None
-        # counted from the phase's end: in async mode the actor acts during a phase,
-        # and a phase that spans model_every steps must not start the next at once
-        c.last_model_step = c.step
+        if reason != "interrupted":  # (stopped by train.stop_at_success: the run ends)
+            # counted from the phase's end: in async mode the actor acts during a phase,
+            # and a phase that spans model_every steps must not start the next at once
+            c.last_model_step = c.step
         self.logger.log(metrics, c.step)
         self.logger.message(
             f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "

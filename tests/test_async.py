@@ -115,6 +115,7 @@ def test_an_async_model_phase_that_crashed_goes_on_from_its_checkpoint(tmp_path,
 
     def fit_then_crash(buffer, rng, progress=None, should_stop=None, **resumable):
         def crash_in_second_phase(updates, m):
+            progress(updates, m)  # the learner takes in the actor's steps here
             if trainer.counters.last_model_step >= 0 and updates == 60:
                 raise RuntimeError("power cut")
 
@@ -125,8 +126,10 @@ def test_an_async_model_phase_that_crashed_goes_on_from_its_checkpoint(tmp_path,
         trainer.run()
     saved = load_state(find_checkpoint(run))
     assert saved["counters"]["last_model_step"] == 0
-    done = saved["latent_phase"]["phase"]["updates"]
-    assert 10 <= done <= 60 and saved["model"]["total_updates"] == 80 + done
+    # the last offer before the crash: update 50
+    assert saved["latent_phase"]["phase"]["updates"] == 50
+    assert saved["model"]["total_updates"] == 80 + 50
+    assert saved["counters"]["unowed_steps"] > 0  # the actor acted on during the phase
     resumed = build_trainer(copy.deepcopy(cfg), fake_demos, run, resume=True, progress=False)
     assert resumed.run()["step"] == 300
     phases = read_csv(run / "model.csv")

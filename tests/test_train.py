@@ -238,6 +238,7 @@ def _interrupt_phase_at(trainer, update: int, how) -> None:
 
     def fit_and_stop(buffer, rng, progress=None, should_stop=None, **resumable):
         def progress_and_stop(updates, m):
+            progress(updates, m)
             if updates == update:
                 how()
 
@@ -285,7 +286,28 @@ def test_a_model_phase_stopped_by_sigterm_or_a_crash_goes_on_where_it_was_on_res
         trainer.run()
     assert load_state(find_checkpoint(crash))["latent_phase"]["phase"]["updates"] == 20
 
-    for folder, done in ((run, 5), (crash, 20)):
+    # a crash at the third env step, just after the phase ended and wrote its row: the
+    # newest checkpoint is the one at its last offer (update 30, its last), so the resumed
+    # run ends the phase again and writes the row once more, in place of the first
+    late = tmp_path / "late"
+    trainer = build_trainer(
+        _phase_config(checkpoint_minutes=1e-9), fake_demos, late, progress=False
+    )
+    step, calls = trainer.env.step, []
+
+    def step_then_crash(action):
+        calls.append(1)
+        if len(calls) == 3:
+            boom()
+        return step(action)
+
+    trainer.env.step = step_then_crash
+    with pytest.raises(RuntimeError, match="power cut"):
+        trainer.run()
+    assert len(read_csv(late / "model.csv")) == 1
+    assert load_state(find_checkpoint(late))["latent_phase"]["phase"]["updates"] == 30
+
+    for folder, done in ((run, 5), (crash, 20), (late, 30)):
         resumed = build_trainer(_phase_config(), fake_demos, folder, resume=True, progress=False)
         assert resumed.counters.last_model_step < 0 and resumed.counters.step == 0
         assert resumed.model_stage.trainer.total_updates == done

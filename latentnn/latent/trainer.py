@@ -19,8 +19,8 @@ state dict every ``k`` updates (model, optimizer, counters, the phase's split an
 stopping state, the numpy and torch RNG states; its tensors are the live ones, so
 save or copy it during the call), and ``fit(resume=state)`` on a
 trainer over a fresh model continues from it exactly as if never stopped (tested). An
-interrupted phase hands ``f`` its state once more, at the update it stopped after, so it
-can go on from there.
+interrupted phase hands ``f`` its state once more, after the update it stopped at (and
+that update's stopping checks), so it can go on from there.
 """
 
 from __future__ import annotations
@@ -220,11 +220,6 @@ class ModelTrainer:
             updates += 1
             if progress is not None:
                 progress(updates, metrics)
-            if should_stop is not None and should_stop():
-                reason = "interrupted"
-                if checkpoint is not None:
-                    checkpoint(state())
-                break
             if cfg.stop_mse > 0:
                 if metrics["mse"] < cfg.stop_mse:
                     reason = "mse"
@@ -240,6 +235,13 @@ class ModelTrainer:
                     break
             if checkpoint is not None and checkpoint_every > 0 and updates % checkpoint_every == 0:
                 checkpoint(state())
+            # last, so that a phase interrupted here goes on exactly: this update's
+            # stopping checks are done
+            if should_stop is not None and should_stop() and updates < cfg.max_updates:
+                reason = "interrupted"
+                if checkpoint is not None:
+                    checkpoint(state())
+                break
         if cfg.stop_mse > 0 or reason == "interrupted":  # the held-out loss once, for the log
             val_loss = best = self.evaluate(buffer, val_slots)
         self.last_stop_reason = reason
