@@ -7,14 +7,21 @@
 # the machine stops; `latentnn sweep` is resumable: re-running this script continues
 # where it left off (a larger BUDGET extends finished runs).
 #
+# TASK, NUM_DEMOS and RESULTS run the same comparison on another task (e.g. the Lift rerun:
+# TASK=lift NUM_DEMOS=5 BUDGET=10000 RUNS="full:full_fresh rad+is+vc" OUT=sweeps/lift_bonus
+# RESULTS=benchmarks/results/lift_bonus).
+#
 # RUNS lists `method` or `method:variant` entries, in the order each seed runs them; a
 # method's default settings go to $OUT/base, a variant's (flags in VARIANTS) to
 # $OUT/<variant>, so `latentnn report --runs $OUT` tells them apart.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 L=${L:-.venv/bin/latentnn}
+TASK=${TASK:-pointmaze_medium}
+NUM_DEMOS=${NUM_DEMOS:-10}
 BUDGET=${BUDGET:-8000}
 OUT=${OUT:-sweeps/maze_medium_bonus}
+RESULTS=${RESULTS:-benchmarks/results/maze_medium_bonus}
 RUNS=${RUNS:-"full:full_meanimg_fg100 rad+is+vc rad full"}
 declare -A VARIANTS=(
   # the mean image at the encoder's input and the foreground weight (the distance
@@ -30,17 +37,17 @@ lane() {  # seeds...
       method=${entry%%:*} variant=${entry#*:}
       [ "$variant" = "$entry" ] && variant=base
       # shellcheck disable=SC2086  # the flags are words
-      nice $L sweep --tasks pointmaze_medium --methods "$method" --seeds "$s" --preset cpu \
-        --budget "$BUDGET" --num-demos 10 --out "$OUT/$variant" --demos-dir demos --workers 1 \
+      nice $L sweep --tasks "$TASK" --methods "$method" --seeds "$s" --preset cpu \
+        --budget "$BUDGET" --num-demos "$NUM_DEMOS" --out "$OUT/$variant" --demos-dir demos --workers 1 \
         ${VARIANTS[$variant]:-}
     done
   done
 }
-[ -f demos/pointmaze_medium.hdf5 ] ||
-  $L collect --task pointmaze_medium --num-demos 10 --image-size 64 --out demos/pointmaze_medium.hdf5
+[ -f "demos/$TASK.hdf5" ] ||
+  $L collect --task "$TASK" --num-demos "$NUM_DEMOS" --image-size 64 --out "demos/$TASK.hdf5"
 LANES=${LANES:-AB}
 [[ $LANES == *A* ]] && lane 0 2 4 &
 [[ $LANES == *B* ]] && lane 1 3 &
 wait
-$L report --runs "$OUT" --target "${TARGET:-full [base]}" --out benchmarks/results/maze_medium_bonus
-$L plot --runs "$OUT" --out benchmarks/results/maze_medium_bonus
+$L report --runs "$OUT" --target "${TARGET:-full [base]}" --out "$RESULTS"
+$L plot --runs "$OUT" --out "$RESULTS"
