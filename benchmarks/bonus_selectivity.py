@@ -14,10 +14,11 @@ true distance (in maze cells, one cell = 1 world unit) and how far from the ball
 detected position the demo states' recorded positions are (the detector's error).
 A selective bonus is near 1 in the first band and near 0 far from the demos.
 
-``--refit KEY=VALUE ...`` judges another latent model on the same online data: one
-trained afresh, as the run's first phase was (on the demos alone, the run's config
-with these changes, e.g. ``latent.mean_image=false latent.fg_weight=0`` for the
-default model), instead of the checkpoint's.
+``--match paper|release`` judges the other nearest-demo rule (``explore.match``) with the
+same model on the same data. ``--refit KEY=VALUE ...`` judges another latent model on the
+same online data: one trained afresh, as the run's first phase was (on the demos alone,
+the run's config with these changes, e.g. ``latent.mean_image=false latent.fg_weight=0``
+for the default model), instead of the checkpoint's.
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/bonus_selectivity.py \\
         --run sweeps/maze16/full_meanimg_fg100/pointmaze_medium/full/seed1 \\
@@ -63,6 +64,11 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="train a new latent model on the demos alone with these config changes",
     )
+    p.add_argument(
+        "--match",
+        choices=("paper", "release"),
+        help="judge this nearest-demo rule (explore.match) instead of the run's own",
+    )
     args = p.parse_args(argv)
     ckpt = find_checkpoint(args.run)
     if ckpt is None:
@@ -73,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     if not cfg.env.task.startswith("pointmaze") or cfg.train.method != "full":
         print("bonus_selectivity: needs a `full` run on a PointMaze task", file=sys.stderr)
         return 1
+    if args.match:
+        set_dotted(cfg, "explore.match", args.match)
+        validate(cfg)
     torch.set_num_threads(1)
     env = make_task_env(cfg, 0)
     demos = load_run_demos(cfg, args.demos)
