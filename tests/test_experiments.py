@@ -519,13 +519,19 @@ def test_runs_of_one_method_in_different_folders_are_told_apart(tmp_path):
     )
     (poi,) = build_report(tmp_path, 50, target="rad+is+vc [lr3e-4]")["improvement"][1:]
     assert (poi["y"], poi["p"]) == ("rad+is+vc [base]", 1.0)
-    # their curves: a variant alone keeps its method's colour, two of one method do not
-    from latentnn.experiments.plots import style
+    # their curves: a variant alone keeps its method's colour, two of one method take
+    # colours no method has, so no two curves look alike
+    from latentnn.experiments.plots import COLORS, style
 
-    labels = [r.label for r in runs]
+    labels = list(dict.fromkeys(r.label for r in runs))
     assert style("rad", labels) == ("tab:gray", "RAD")
-    assert style("rad+is+vc [base]", labels) == (None, "RAD+IS+VC [base]")
+    assert style("rad+is+vc [base]", labels) == ("tab:purple", "RAD+IS+VC [base]")
+    assert style("rad+is+vc [lr3e-4]", labels) == ("tab:brown", "RAD+IS+VC [lr3e-4]")
     assert style("full [fresh]", ["rad", "full [fresh]"]) == ("tab:red", "Ours (full) [fresh]")
+    mixed = ["rad+is+vc [base]", "full [a]", "full [b]", "dreamerv2"]
+    colors = [style(m, mixed)[0] for m in mixed]
+    assert colors[0] == COLORS["rad+is+vc"] and len(set(colors)) == 4
+    assert not set(colors[1:]) & set(COLORS.values())
     # one sweep as the root: no variant
     assert {r.label for r in load_runs(tmp_path / "base")} == {"rad+is+vc"}
 

@@ -84,14 +84,27 @@ def task_curves(
     return rows
 
 
+#: colours of the curves that cannot have their method's own (no method has these)
+SPARE_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+
+
 def style(method: str, methods: list[str]) -> tuple[str | None, str]:
-    """(colour, legend name) of a curve: a method's own colour, which a variant
-    (``full [lr3e-4]``) keeps when it is its method's only curve in the figure (None:
-    matplotlib's next colour)."""
+    """(colour, legend name) of a curve among the figure's ``methods``: a method's own
+    colour, which a variant (``full [lr3e-4]``) keeps when it is its method's only curve;
+    the curves that share a method, and methods without a colour, take the spare colours
+    in the order of ``methods``, so no two curves look alike (None: matplotlib's next
+    colour, past the spares)."""
+
+    def shares(m: str) -> bool:
+        b = m.partition(" [")[0]
+        return b not in COLORS or sum(x.partition(" [")[0] == b for x in methods) > 1
+
     base, _, variant = method.partition(" [")
-    alone = sum(m == base or m.startswith(base + " [") for m in methods) == 1
     name = LABELS.get(base, base) + (f" [{variant}" if variant else "")
-    return (COLORS.get(base) if alone else None), name
+    if not shares(method):
+        return COLORS[base], name
+    k = [m for m in methods if shares(m)].index(method)
+    return (SPARE_COLORS[k] if k < len(SPARE_COLORS) else None), name
 
 
 def plot_task(
