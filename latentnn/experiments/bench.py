@@ -374,9 +374,9 @@ def loop_run(cfg, demos: Path, run_dir: Path) -> tuple[float, float]:
     if stage is not None:
         fit = stage.fit
 
-        def timed_fit(buffer, rng, progress=None, should_stop=None):
+        def timed_fit(buffer, rng, progress=None, should_stop=None, **resumable):
             t0 = time.perf_counter()
-            out = fit(buffer, rng, progress=progress, should_stop=should_stop)
+            out = fit(buffer, rng, progress=progress, should_stop=should_stop, **resumable)
             if "fitted" not in marks:
                 marks.update(fitted=1, fit_s=time.perf_counter() - t0, start=time.perf_counter())
             return out
