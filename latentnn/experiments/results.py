@@ -256,17 +256,15 @@ def truncate(run: RunResult, max_step: int) -> RunResult:
     if max_step >= run.budget:
         return run
     keep = run.eval_steps <= max_step
-    bonus = {}
+    per_row: dict[str, np.ndarray] = {}  # train.csv and model.csv series, cut too
     if run.bonus_steps is not None:
         cut = run.bonus_steps <= max_step
-        bonus = {
-            "bonus_steps": run.bonus_steps[cut],
-            "online_bonus_rate": run.online_bonus_rate[cut],
-        }
+        per_row["bonus_steps"] = run.bonus_steps[cut]
+        per_row["online_bonus_rate"] = run.online_bonus_rate[cut]
     if run.model_steps is not None:  # a phase at max_step ran before the step after it
         cut = run.model_steps < max_step
-        bonus["model_steps"] = run.model_steps[cut]
-        bonus["model_phase_seconds"] = run.model_phase_seconds[cut]
+        per_row["model_steps"] = run.model_steps[cut]
+        per_row["model_phase_seconds"] = run.model_phase_seconds[cut]
     reached = run.steps >= max_step
     elapsed = run.elapsed
     if elapsed is not None and reached and run.steps > max_step:
@@ -282,7 +280,7 @@ def truncate(run: RunResult, max_step: int) -> RunResult:
         crashed=run.crashed and not reached,
         elapsed=elapsed,
         elapsed_estimated=run.elapsed_estimated or elapsed != run.elapsed,
-        **bonus,
+        **per_row,
     )
 
 
