@@ -268,6 +268,12 @@ class AgentConfig:
     """RL encoder output (Linear + LayerNorm)."""
     feature_tanh: bool = True
     """tanh after the encoder's LayerNorm, bounding the features (as in RAD and DrQ-v2)."""
+    act_used_actions: bool = True
+    """The actor and critic see and choose only the action dims the task uses (PointMaze
+    and fake: the first 2 of 7, as D4RL's maze2d has; the others are acted as 0), and the
+    entropy target is minus that count. false = all 7 with target -7 (this project's SAC
+    runs before 2026-12-18: on PointMaze the policy could spend its entropy on 5 dims the
+    task ignores while its 2 used dims went deterministic)."""
     target_encoder: bool = True
     """Compute TD targets with a Polyak-averaged copy of the encoder (RAD); False reuses
     the online encoder (DrQ-v2). Same cost per update: o' is encoded once either way."""
@@ -946,12 +952,13 @@ def to_dict(cfg: Config) -> dict[str, Any]:
 
 #: fields added with a default that changes what a run of one method does: a config of
 #: that method saved before the field existed ran as this value, so a resumed or re-read
-#: run keeps it. field -> (method, value)
-SAVED_BEFORE: dict[str, tuple[str, Any]] = {
+#: run keeps it. field -> (method or methods, value)
+SAVED_BEFORE: dict[str, tuple[str | tuple[str, ...], Any]] = {
     "modem.frame_stack": ("modem", 1),
     "modem.plan_used_actions": ("modem", False),
     "dreamer.act_used_actions": ("dreamerv2", False),
     "dreamer.actor_dist": ("dreamerv2", "tanh_normal"),
+    "agent.act_used_actions": ((*LADDER, "coder"), False),  # the SAC methods
 }
 
 
@@ -962,7 +969,7 @@ def saved_before(data: dict[str, Any]) -> dict[str, Any]:
     out = {}
     for dotted, (m, value) in SAVED_BEFORE.items():
         name, key = dotted.split(".")
-        if m == method and key not in (data.get(name) or {}):
+        if method in ((m,) if isinstance(m, str) else m) and key not in (data.get(name) or {}):
             out[dotted] = value
     return out
 

@@ -212,6 +212,7 @@ def make_agent(
         autocast_dtype=runtime.autocast_dtype,
         channels_last=runtime.channels_last,
         reward_hook=reward_hook or identity_reward,
+        used_action_dims=_used_action_dims(cfg) if cfg.agent.act_used_actions else None,
         **extra,
     )
     # the run's own evaluations act online when the averaged policy is evaluated beside

@@ -268,3 +268,37 @@ def test_the_actor_process_acts_with_the_averaged_pair_it_pulls(rng):
     assert np.allclose(acts["actor"][0], acts["learner"][0], atol=1e-6)
     assert np.allclose(acts["actor"][1], acts["learner"][1], atol=1e-6)
     assert not np.allclose(*acts["actor"], atol=1e-4)  # the two pairs act differently
+
+
+@pytest.mark.parametrize("used", [True, False])
+def test_sac_acts_and_learns_in_the_action_dims_the_task_uses(rng, used):
+    """The fake task (like PointMaze) moves on action dims 0-1 of 7: with
+    ``agent.act_used_actions`` the actor chooses those two (the env gets 0 in the rest),
+    the critic sees only them and the entropy target is -2; without, all 7 and -7."""
+    from latentnn.run import make_agent as run_make_agent
+    from latentnn.runtime import make_runtime
+
+    cfg = debug_config(**{"agent.act_used_actions": used})
+    s = cfg.env.image_size
+    torch.manual_seed(0)
+    agent = run_make_agent(cfg, (6, s, s), 7, make_runtime(cfg.train))
+    k = 2 if used else 7
+    assert agent.target_entropy == -k
+    assert agent.actor.net[-1].out_features == 2 * k
+    obs = rng.integers(0, 256, (6, s, s), dtype=np.uint8)
+    for deterministic in (False, True):
+        a = agent.act(obs, deterministic=deterministic)
+        assert a.shape == (7,) and np.count_nonzero(a[:2]) == 2
+        assert np.count_nonzero(a[2:]) == (0 if used else 5)
+    # replay keeps 7-dim actions; what the ignored dims hold does not change the TD
+    # targets or the Q values (and so the critic loss) when only the used dims count
+    batch = fake_buffer(cfg).sample(16, 0.15, rng)
+    noisy = copy.copy(batch)
+    noisy.action = batch.action.clone()
+    noisy.action[:, 2:] = torch.rand_like(batch.action[:, 2:]) * 2 - 1
+    losses = []
+    for b in (batch, noisy):
+        twin = copy.deepcopy(agent)
+        torch.manual_seed(1)
+        losses.append(twin.update(b, step=1)["critic_loss"])
+    assert (losses[0] == losses[1]) is used

@@ -106,7 +106,7 @@ def test_config_diff_reads_fields_an_older_checkpoint_lacks_as_defaults():
 
 
 def test_a_config_saved_before_a_behaviour_field_reads_as_it_ran():
-    """modem's frame stack, the world models' used action dims and dreamerv2's actor
+    """modem's frame stack, the used action dims (world models and SAC) and dreamerv2's actor
     distribution arrived with defaults that change what a run of that method does: an
     older run's config (without them) reads as it ran, so it re-reads correctly and cannot
     resume into the new behaviour unnoticed; runs of the other methods, which ignore these
@@ -131,6 +131,14 @@ def test_a_config_saved_before_a_behaviour_field_reads_as_it_ran():
     sac_old = copy.deepcopy(sac_now)
     del sac_old["modem"]["frame_stack"], sac_old["dreamer"]["act_used_actions"]
     assert config_diff(sac_old, sac_now) == []
+    # SAC's used action dims: a SAC method's older run acted in all 7; a modem run's
+    # config, whose agent section SAC fields do not drive, is unaffected
+    del sac_old["agent"]["act_used_actions"]
+    assert from_dict(sac_old).agent.act_used_actions is False
+    assert config_diff(sac_old, sac_now) == ["agent.act_used_actions: checkpoint False vs now True"]
+    modem_old = copy.deepcopy(now)
+    del modem_old["agent"]["act_used_actions"]
+    assert from_dict(modem_old).agent.act_used_actions is True
     dreamer_old = to_dict(make_config("debug", {"env.task": "fake", "train.method": "dreamerv2"}))
     del dreamer_old["dreamer"]["act_used_actions"], dreamer_old["modem"]["frame_stack"]
     del dreamer_old["dreamer"]["actor_dist"]

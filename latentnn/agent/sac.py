@@ -72,9 +72,17 @@ class SACAgent:
         autocast_dtype: torch.dtype | None = None,
         channels_last: bool = False,
         reward_hook: RewardHook = identity_reward,
+        used_action_dims: int | None = None,
     ) -> None:
-        """``value_bounds``: TD-target clip range, or None for no clipping."""
+        """``value_bounds``: TD-target clip range, or None for no clipping.
+        ``used_action_dims``: the actor and critic see and choose only the first this
+        many of the ``action_dim`` dims (the env gets 0 in the others), and the entropy
+        target is minus that count; None: all of them."""
         self.cfg = cfg
+        self.action_dim = action_dim
+        self.used = action_dim if used_action_dims is None else used_action_dims
+        if not 1 <= self.used <= action_dim:
+            raise ValueError(f"used_action_dims {used_action_dims} not in 1..{action_dim}")
         self.crop_size = crop_size
         self.value_bounds = value_bounds
         self.device = device
@@ -99,9 +107,9 @@ class SACAgent:
         if cfg.compile:
             compile_encoders([m for m in (self.encoder, self.encoder_target) if m is not None])
         self.actor = Actor(
-            cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max
+            cfg.feature_dim, self.used, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max
         ).to(device)
-        self.critic = Critic(cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.critic_layernorm).to(
+        self.critic = Critic(cfg.feature_dim, self.used, cfg.hidden_dim, cfg.critic_layernorm).to(
             device
         )
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
@@ -115,7 +123,7 @@ class SACAgent:
         self.log_alpha = torch.tensor(
             np.log(cfg.init_temperature), device=device, requires_grad=True
         )
-        self.target_entropy = -float(action_dim)
+        self.target_entropy = -float(self.used)
         # fused Adam: 1.4 ms vs 9.8 ms (foreach) per step for 3M params on 2 cores
         fused = device.type in ("cpu", "cuda")
         self.critic_opt = torch.optim.Adam(
@@ -172,7 +180,9 @@ class SACAgent:
             feat = encoder(x).float()
         with self._autocast(heads=True):
             action, _ = actor(feat, deterministic=deterministic)
-        return action[0].float().cpu().numpy()
+        out = np.zeros(self.action_dim, np.float32)
+        out[: self.used] = action[0].float().cpu().numpy()
+        return out
 
     # ---- learning -----------------------------------------------------------
     def td_target(
@@ -227,7 +237,7 @@ class SACAgent:
             with self._autocast():
                 feat = self.encoder(obs[c]).float()
             with self._autocast(heads=True):
-                q1, q2 = self.critic(feat, batch.action[c])
+                q1, q2 = self.critic(feat, batch.action[c, : self.used])
             # sum of squares / B per block: the blocks add up to the batch's MSE
             loss = ((q1 - target[c]).pow(2).sum() + (q2 - target[c]).pow(2).sum()) / len(target)
             loss.backward()
