@@ -152,11 +152,12 @@ def build_model_stage(cfg: Config, demos, obs_shape, runtime: Runtime):
 
 
 def _used_action_dims(cfg: Config) -> int:
-    """The action dims the run's task uses (a simulated robot server: its sim task's)."""
-    from latentnn.envs import used_action_dims
+    """The action dims the run's task uses (a server simulating one of our tasks: that
+    task's; a real robot or the kinematic ``point`` arm: the robot's full action)."""
+    from latentnn.envs import TASKS, used_action_dims
 
     task = cfg.env.task
-    if task == "robot" and cfg.robot.sim_task:
+    if task == "robot" and cfg.robot.sim_task in TASKS:
         task = cfg.robot.sim_task
     return used_action_dims(task)
 
