@@ -27,8 +27,9 @@ declare -A VARIANTS=(
   # the mean image at the encoder's input and the foreground weight (the distance
   # table's configuration, benchmarks/results/distance_table/)
   [full_meanimg_fg100]="--latent.mean-image true --latent.fg-weight 100"
-  # the same model budget as the default over 8000 steps (2000 updates), spent in
-  # phases every 1000 env steps, so the model has seen the states the agent visits
+  # the same model budget as the paper's schedule over 8000 steps (2000 updates), spent
+  # in phases every 1000 env steps, so the model has seen the states the agent visits (the
+  # cpu preset's default since 2026-12-18; the flags keep this variant what it was)
   [full_fresh]="--latent.model-every 1000 --latent.max-updates 250"
 )
 lane() {  # seeds...

@@ -586,11 +586,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         "latent.decoder_channels": 32,
         "latent.decoder_hidden": 64,
         "latent.dynamics_hidden": 128,
-        # the paper's 5000-step schedule; 1000 updates cap a phase at ~3 min idle
-        # (a model update is 5-6 SAC updates here), so a 10k-step run spends ~6 min
-        # on the model instead of ~25 with 2500 / 1500
-        "latent.model_every": 5000,
-        "latent.max_updates": 1000,
+        # a fresher model than the paper's 5000-step schedule for the same budget (250
+        # updates every 1000 env steps instead of 1000 every 5000): on pointmaze_medium (3
+        # seeds) the online bonus rate before the first success fell from 0.49 to 0.24
+        # and every seed reached 80% (4562 +/- 976 steps; rad 5539 +/- 524, rad+is+vc
+        # 2 of 3 seeds); benchmarks/results/maze_medium_bonus/. `--latent.model-every
+        # 5000 --latent.max-updates 1000` is the paper's schedule.
+        "latent.model_every": 1000,
+        "latent.max_updates": 250,
         "replay.capacity": 100_000,
         # modem: MoDem's schedules were set for 100k-step budgets; ours here are 10-20k,
         # so its seeding and decays are 5x shorter; planning at half width (~1/8 the cost)

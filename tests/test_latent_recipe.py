@@ -30,7 +30,7 @@ def test_release_recipe_sets_fields_and_flags_win():
         300,
     )
     assert cfg.explore.match == "release"
-    # the recipe beats the preset (cpu: model_every 5000) but an explicit flag beats both
+    # the recipe beats the preset (cpu: model_every 1000) but an explicit flag beats both
     cfg = make_config("cpu", {"latent.recipe": "release", "latent.model_every": 600})
     assert cfg.latent.model_every == 600 and cfg.latent.lr == 1e-4
     # the paper recipe is the field defaults
