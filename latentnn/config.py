@@ -272,8 +272,8 @@ class AgentConfig:
     """The actor and critic see and choose only the action dims the task uses (PointMaze
     and fake: the first 2 of 7, as D4RL's maze2d has; the others are acted as 0), and the
     entropy target is minus that count. false = all 7 with target -7 (this project's SAC
-    runs before 2026-12-18: on PointMaze the policy could spend its entropy on 5 dims the
-    task ignores while its 2 used dims went deterministic)."""
+    runs before 2026-12-18). On the medium maze (2-3 seeds) neither measured better
+    (benchmarks/results/maze_n_step_actions_2026-12-18/); on by default as the paper's env."""
     target_encoder: bool = True
     """Compute TD targets with a Polyak-averaged copy of the encoder (RAD); False reuses
     the online encoder (DrQ-v2). Same cost per update: o' is encoded once either way."""
@@ -587,10 +587,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "latent.decoder_hidden": 64,
         "latent.dynamics_hidden": 128,
         # a fresher model than the paper's 5000-step schedule for the same budget (250
-        # updates every 1000 env steps instead of 1000 every 5000): on pointmaze_medium (3
-        # seeds) the online bonus rate before the first success fell from 0.49 to 0.24
-        # and every seed reached 80% (4562 +/- 976 steps; rad 5539 +/- 524, rad+is+vc
-        # 2 of 3 seeds); benchmarks/results/maze_medium_bonus/. `--latent.model-every
+        # updates every 1000 env steps instead of 1000 every 5000): on pointmaze_medium (4
+        # seeds) the online bonus rate before the first success fell from 0.49 to 0.25
+        # and every seed reached 80% (4322 +/- 942 steps; rad 3 of 4 seeds, rad+is+vc
+        # 2 of 4); benchmarks/results/maze_medium_bonus/. `--latent.model-every
         # 5000 --latent.max-updates 1000` is the paper's schedule.
         "latent.model_every": 1000,
         "latent.max_updates": 250,
