@@ -588,9 +588,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "latent.dynamics_hidden": 128,
         # a fresher model than the paper's 5000-step schedule for the same budget (250
         # updates every 1000 env steps instead of 1000 every 5000): on pointmaze_medium (4
-        # seeds) the online bonus rate before the first success fell from 0.49 to 0.25
-        # and every seed reached 80% (4322 +/- 942 steps; rad 3 of 4 seeds, rad+is+vc
-        # 2 of 4); benchmarks/results/maze_medium_bonus/. `--latent.model-every
+        # seeds) the online bonus rate before the first success was 0.25 (0.49 for a
+        # 5000-step variant with the mean image, 2 seeds) and every seed reached 80%
+        # (4322 +/- 942 steps; rad 3 of 4 seeds, rad+is+vc 2 of 4);
+        # benchmarks/results/maze_medium_bonus/. `--latent.model-every
         # 5000 --latent.max-updates 1000` is the paper's schedule.
         "latent.model_every": 1000,
         "latent.max_updates": 250,
