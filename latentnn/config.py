@@ -749,6 +749,16 @@ def make_config(preset: str = "paper", overrides: dict[str, Any] | None = None) 
     return resolve(cfg)
 
 
+def sim_task(cfg: Config) -> str:
+    """The task the run's env behaves as: a robot server's simulated task when it is one
+    of ours, else ``env.task`` (a real robot, or the kinematic ``point`` arm: ``robot``)."""
+    from latentnn.envs import TASKS
+
+    if cfg.env.task == "robot" and cfg.robot.sim_task in TASKS:
+        return cfg.robot.sim_task
+    return cfg.env.task
+
+
 def resolve(cfg: Config) -> Config:
     """Fill task-dependent defaults, apply the method's switches, validate."""
     from latentnn.envs import TASKS, default_max_steps
@@ -759,8 +769,7 @@ def resolve(cfg: Config) -> Config:
     if t.method not in METHODS:
         raise LatentnnError(f"unknown method {t.method!r}: choose one of {', '.join(METHODS)}")
     if e.max_steps <= 0:
-        sim = cfg.robot.sim_task if e.task == "robot" else ""
-        e.max_steps = default_max_steps(sim if sim in TASKS else e.task)
+        e.max_steps = default_max_steps(sim_task(cfg))
     if r.demo_fraction < 0:
         r.demo_fraction = DEMO_FRACTION.get(e.task, 0.15)
     # The ablation ladder: rad -> +IS (p_d) -> +VC (value clipping) -> +exploration.
@@ -956,12 +965,12 @@ def to_dict(cfg: Config) -> dict[str, Any]:
 
 #: fields added with a default that changes what a run of one method does: a config of
 #: that method saved before the field existed ran as this value, so a resumed or re-read
-#: run keeps it. field -> (method or methods, value)
-SAVED_BEFORE: dict[str, tuple[str | tuple[str, ...], Any]] = {
-    "modem.frame_stack": ("modem", 1),
-    "modem.plan_used_actions": ("modem", False),
-    "dreamer.act_used_actions": ("dreamerv2", False),
-    "dreamer.actor_dist": ("dreamerv2", "tanh_normal"),
+#: run keeps it. field -> (methods, value)
+SAVED_BEFORE: dict[str, tuple[tuple[str, ...], Any]] = {
+    "modem.frame_stack": (("modem",), 1),
+    "modem.plan_used_actions": (("modem",), False),
+    "dreamer.act_used_actions": (("dreamerv2",), False),
+    "dreamer.actor_dist": (("dreamerv2",), "tanh_normal"),
     "agent.act_used_actions": ((*LADDER, "coder"), False),  # the SAC methods
 }
 
@@ -971,9 +980,9 @@ def saved_before(data: dict[str, Any]) -> dict[str, Any]:
     field -> the value that run used."""
     method = (data.get("train") or {}).get("method")
     out = {}
-    for dotted, (m, value) in SAVED_BEFORE.items():
+    for dotted, (methods, value) in SAVED_BEFORE.items():
         name, key = dotted.split(".")
-        if method in ((m,) if isinstance(m, str) else m) and key not in (data.get(name) or {}):
+        if method in methods and key not in (data.get(name) or {}):
             out[dotted] = value
     return out
 

@@ -19,6 +19,7 @@ from latentnn.config import (
     Config,
     from_dict,
     saved_before,
+    sim_task,
     strides,
     to_dict,
     use_exploration,
@@ -152,14 +153,11 @@ def build_model_stage(cfg: Config, demos, obs_shape, runtime: Runtime):
 
 
 def _used_action_dims(cfg: Config) -> int:
-    """The action dims the run's task uses (a server simulating one of our tasks: that
-    task's; a real robot or the kinematic ``point`` arm: the robot's full action)."""
-    from latentnn.envs import TASKS, used_action_dims
+    """The action dims the run's task uses (``config.sim_task``: a real robot or the
+    kinematic ``point`` arm use the robot's full action)."""
+    from latentnn.envs import used_action_dims
 
-    task = cfg.env.task
-    if task == "robot" and cfg.robot.sim_task in TASKS:
-        task = cfg.robot.sim_task
-    return used_action_dims(task)
+    return used_action_dims(sim_task(cfg))
 
 
 def make_agent(
