@@ -891,11 +891,6 @@ def validate(cfg: Config) -> None:
             raise LatentnnError(f"{name} must be >= 1, got {value}")
     if not 1 <= cfg.replay.n_step <= 20:
         raise LatentnnError(f"replay.n_step must be in [1, 20], got {cfg.replay.n_step}")
-    if cfg.replay.n_step > 1 and use_exploration(cfg):
-        raise LatentnnError(
-            "replay.n_step > 1 is not supported with method full: the exploration bonus is "
-            "defined per transition (use n_step 1)"
-        )
     r = cfg.replay
     if r.demo_fraction_end != -1.0 and not (0.0 <= r.demo_fraction_end <= 1.0):
         raise LatentnnError(

@@ -257,17 +257,31 @@ class ExplorationReward:
     def match(self, batch: Batch) -> tuple[torch.Tensor, ...]:
         """For each o' of the batch, with the current encoder: (latent [B, d], ADM to the
         nearest demo state [B] (squared in release mode), its t* [B], its demo's T* [B])."""
+        return self._lookup(batch.index, batch.next_obs)
+
+    def _lookup(self, slots: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         if self.use_cache:
-            return self.cache.lookup(batch.index, batch.next_obs, self._match)
-        return self._match(batch.next_obs, batch.index)
+            return self.cache.lookup(slots, next_obs, self._match)
+        return self._match(next_obs, slots)
 
     @torch.no_grad()
     def __call__(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        _, dist, t_star, T_star = self.match(batch)
+        """r_dense [B] of the batch; an n-step batch with ``steps`` gets the bonus of each
+        step it sums, discounted as its rewards: sum_i gamma^i (r_{t+i} + bonus_i)."""
         dev = batch.reward.device
-        reward, extra = dense_reward(
-            batch.reward.to(dist.device),
-            batch.terminated.to(dist.device),
+        w = batch.steps
+        if w is None:
+            slots, next_obs, is_demo = batch.index, batch.next_obs, batch.is_demo
+            reward, terminated = batch.reward, batch.terminated
+        else:  # every step the sum covers, flattened (step-major)
+            part = w.discount.flatten() > 0
+            slots, next_obs = w.index.flatten()[part], w.next_obs.flatten(0, 1)[part]
+            reward, terminated = w.reward.flatten()[part], w.terminated.flatten()[part]
+            is_demo = batch.is_demo.expand_as(w.index).flatten()[part]
+        _, dist, t_star, T_star = self._lookup(slots, next_obs)
+        step_reward, extra = dense_reward(
+            reward.to(dist.device),
+            terminated.to(dist.device),
             dist,
             self.index.epsilon,
             t_star,
@@ -276,6 +290,13 @@ class ExplorationReward:
             self.cfg.bonus,
             strict=self.index.strict,
         )
+        if w is None:
+            reward = step_reward
+        else:
+            per_step = torch.zeros(w.discount.numel(), device=extra.device)
+            per_step[part.to(extra.device)] = extra
+            disc = w.discount.to(extra.device)
+            reward = batch.reward.to(extra.device) + (disc * per_step.view_as(disc)).sum(0)
         got = extra != 0
         metrics = {
             "explore/bonus_rate": float(got.float().mean()),
@@ -287,7 +308,7 @@ class ExplorationReward:
         }
         # the same rate over the batch's online / demo rows alone (left out of a batch
         # with no such row, so the loop's mean over updates only sees real rates)
-        is_demo = batch.is_demo.to(got.device)
+        is_demo = is_demo.to(got.device)
         for name, rows in (("online", ~is_demo), ("demo", is_demo)):
             if bool(rows.any()):
                 metrics[f"explore/{name}_bonus_rate"] = float(got[rows].float().mean())

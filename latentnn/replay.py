@@ -38,6 +38,8 @@ class Batch:
     index:         int64   [B]   slot of o (for cached per-slot quantities)
     discount:      float32 [B] or None: gamma^k of an n-step batch (k <= n steps taken,
                    fewer at an episode's end); None for 1-step batches (use gamma)
+    steps:         the n-step batch's steps one by one (``StepWindow``), for a reward
+                   defined per transition (the exploration bonus); None unless asked for
     """
 
     obs: torch.Tensor
@@ -48,6 +50,26 @@ class Batch:
     is_demo: torch.Tensor
     index: torch.Tensor
     discount: torch.Tensor | None = None
+    steps: StepWindow | None = None
+
+
+@dataclass
+class StepWindow:
+    """The ``n`` transitions an n-step batch sums, step i of row b at [i, b].
+
+    index:      int64   [n, B]  slot of o_{t+i} (the transition's own slot)
+    next_obs:   uint8   [n, B, 6, H, W]  o_{t+i+1}
+    reward:     float32 [n, B]
+    terminated: float32 [n, B]
+    discount:   float32 [n, B]  gamma^i where step i is part of the sum, 0 where the sum
+                stopped before it (so sum_i discount * reward is the batch's reward)
+    """
+
+    index: torch.Tensor
+    next_obs: torch.Tensor
+    reward: torch.Tensor
+    terminated: torch.Tensor
+    discount: torch.Tensor
 
 
 @dataclass
@@ -310,19 +332,25 @@ class ReplayBuffer:
         episode's last frame, with no transition, or nothing: slot 0 of the demos)."""
         return ((slots == 0) & (self.num_demo_slots > 0)) | ~self.valid[np.maximum(prev, 0)]
 
-    def gather_n_step(self, slots: np.ndarray, n: int, gamma: float) -> Batch:
+    def gather_n_step(
+        self, slots: np.ndarray, n: int, gamma: float, windows: bool = False
+    ) -> Batch:
         """Like ``gather``, with n-step returns: reward = sum_k gamma^k r_{t+k} over up to
         ``n`` steps, next_obs = o_{t+k}, discount = gamma^k. The sum stops early at a
         goal (terminated: no bootstrap) and at an episode's last stored frame (a
         truncation, or the newest frame: it bootstraps from there). Demo and online
-        segments never mix: both end in a frame with no transition."""
+        segments never mix: both end in a frame with no transition. ``windows``: also
+        return the steps one by one (``Batch.steps``); a step past the sum's end repeats
+        the last one with discount 0."""
         cur = slots.copy()
         ret = np.zeros(len(slots), dtype=np.float64)
         disc = np.ones(len(slots), dtype=np.float64)
         done = np.zeros(len(slots), dtype=bool)
         going = np.ones(len(slots), dtype=bool)
         nxt = cur
-        for _ in range(n):
+        step_slot, step_disc = np.empty((n, len(slots)), np.int64), np.zeros((n, len(slots)))
+        for i in range(n):
+            step_slot[i], step_disc[i] = cur, np.where(going, disc, 0.0)
             ret[going] += disc[going] * self.rewards[cur[going]]
             disc[going] *= gamma
             done[going] = self.terminated[cur[going]] > 0
@@ -330,13 +358,27 @@ class ReplayBuffer:
             # continue only from a frame that has a stored transition
             going &= ~done & self.valid[nxt]
             cur = np.where(going, nxt, cur)
-        return self._batch(
+        batch = self._batch(
             slots,
             nxt,
             ret.astype(np.float32),
             done.astype(np.float32),
             disc.astype(np.float32),
         )
+        if windows:
+            dev = self.device
+
+            def put(a: np.ndarray) -> torch.Tensor:
+                return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
+
+            batch.steps = StepWindow(
+                index=put(step_slot),
+                next_obs=put(self.frames[self._next_slot(step_slot.ravel()).reshape(n, -1)]),
+                reward=put(self.rewards[step_slot]),
+                terminated=put(self.terminated[step_slot]),
+                discount=put(step_disc.astype(np.float32)),
+            )
+        return batch
 
     def gather_sequences(self, slots: np.ndarray, horizon: int, frames: int = 1) -> SeqBatch:
         """Sequences of ``horizon`` steps from ``slots`` (each a slot with a transition).
@@ -377,10 +419,12 @@ class ReplayBuffer:
         rng: np.random.Generator,
         n_step: int = 1,
         gamma: float = 0.99,
+        windows: bool = False,
     ) -> Batch:
+        """``windows``: an n-step batch also carries its steps one by one (``StepWindow``)."""
         slots = self.sample_slots(batch_size, demo_fraction, rng)
         if n_step > 1:
-            return self.gather_n_step(slots, n_step, gamma)
+            return self.gather_n_step(slots, n_step, gamma, windows)
         return self.gather(slots)
 
     # ---- checkpointing ----------------------------------------------------

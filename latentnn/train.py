@@ -212,6 +212,9 @@ class Trainer:
     ) -> None:
         self.cfg, self.env, self.agent, self.buffer = cfg, env, agent, buffer
         self.logger, self.run_dir, self.model_stage = logger, Path(run_dir), model_stage
+        # an n-step batch carries its steps one by one when a per-transition bonus is
+        # added to its rewards (the exploration bonus of each step it sums)
+        self.step_windows = model_stage is not None and cfg.replay.n_step > 1
         self.counters = Counters()
         self._started = time.perf_counter()  # reset by run(), less the elapsed of a resume
         self.rng = np.random.default_rng(cfg.train.seed)
@@ -366,7 +369,9 @@ class Trainer:
                 slots, horizon, getattr(self.agent, "frame_stack", 1)
             )
         else:
-            batch = self.buffer.sample(r.batch_size, frac, self.rng, r.n_step, self.cfg.agent.gamma)
+            batch = self.buffer.sample(
+                r.batch_size, frac, self.rng, r.n_step, self.cfg.agent.gamma, self.step_windows
+            )
         for k, v in self.agent.update(batch, step).items():
             self._acc[k if "/" in k else f"train/{k}"].append(v)
 

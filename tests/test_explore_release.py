@@ -12,6 +12,7 @@ from torch import nn
 from latentnn.augment import center_crop, crop_at, random_crop
 from latentnn.config import ExploreConfig, make_config
 from latentnn.demos.collect import rollout
+from latentnn.demos.episode import Episode
 from latentnn.demos.scripted import FakeGoalPolicy
 from latentnn.envs.fake import FakeImageEnv
 from latentnn.explore import ExplorationReward, dense_reward, slot_crop_offsets
@@ -302,3 +303,53 @@ def test_paper_mode_still_uses_the_centre_crop(release_setup):
     assert torch.equal(z, model.embed(batch.next_obs))
     hook.on_model_update()
     assert torch.equal(hook.match(batch)[0], z)  # no crops that move with the version
+
+
+def test_n_step_batch_gets_each_summed_steps_bonus_discounted():
+    """sum_i gamma^i (r_{t+i} + bonus_i): the bonus of every step an n-step sum covers,
+    each step's o' matched on its own slot, none past a truncation."""
+    g = 0.5
+
+    def at(x, y):
+        f = np.zeros((6, 8, 8), np.uint8)
+        f[0, 0, 0], f[0, 0, 1] = round(10 * x + 100), round(10 * y + 100)
+        return f
+
+    far, close1, close3 = at(5, 5), at(2.0, 0.5), at(0.0, -0.5)  # bonus 0, 0.9, 0.9^3
+    demo = Episode(
+        obs=np.stack([far, far, far]),
+        actions=np.zeros((2, 7), np.float32),
+        rewards=np.array([-1.0, 100.0], np.float32),
+        terminated=np.array([False, True]),
+        states=np.zeros((3, 1)),
+    )
+    buf = ReplayBuffer((6, 8, 8), 7, 20, [demo])
+    buf.start_episode(far)
+    for f in (close1, at(7, 7), close3, far):  # 4 steps, then the episode is truncated
+        buf.add(np.zeros(7, np.float32), -1.0, f, False)
+    buf.start_episode(far)
+    o = buf.num_demo_slots
+    slots = np.array([o, o + 2, o + 3])
+    want = [
+        (-1 + 0.9) + g * -1 + g**2 * (-1 + 0.9**3),  # three steps
+        (-1 + 0.9**3) + g * -1,  # two: the truncation ends the sum
+        -1.0,  # one
+    ]
+    index = DemoIndex.from_latents([LINE0], match="release")
+    for cache in (True, False):
+        hook = ExplorationReward(PixelLatent(), index, RELEASE, 8, cache=cache)
+        batch = buf.gather_n_step(slots, 3, g, windows=True)
+        assert batch.steps.index.tolist() == [[o, o + 2, o + 3], [o + 1, o + 3, o + 3]] + [
+            [o + 2, o + 3, o + 3]
+        ]
+        assert batch.steps.discount.tolist() == [[1, 1, 1], [g, g, 0], [g * g, 0, 0]]
+        env_sum = (batch.steps.discount * batch.steps.reward).sum(0)
+        assert torch.allclose(env_sum, batch.reward)
+        reward, m = hook(batch)
+        assert reward.tolist() == pytest.approx(want)
+        assert m["explore/bonus_rate"] == 3 / 6  # over the 6 steps summed, not the 3 rows
+        # one step at a time, the same bonuses as a 1-step batch of those slots
+        one, _ = hook(buf.gather(np.array([o, o + 1, o + 2, o + 3])))
+        assert one.tolist() == pytest.approx([-1 + 0.9, -1, -1 + 0.9**3, -1])
+    # without windows an n-step batch would miss the bonuses of its later steps
+    assert buf.gather_n_step(slots, 3, g).steps is None

@@ -101,9 +101,29 @@ def test_td_target_uses_the_per_sample_discount():
     assert torch.allclose(n[1], 1.0 + disc[1] * soft_v, atol=1e-5)
 
 
+def test_full_with_n_step_adds_the_bonus_of_every_summed_step(tmp_path, fake_demos):
+    from latentnn.run import build_trainer
+
+    from .helpers import debug_config
+
+    cfg = debug_config(**{"train.method": "full", "train.steps": 250, "replay.n_step": 3})
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    assert trainer.step_windows
+    assert trainer.run()["step"] == 250
+    batch = trainer.buffer.sample(64, 0.5, np.random.default_rng(0), 3, 0.99, windows=True)
+    reward, m = trainer.model_stage.reward(batch)
+    extra = (reward - batch.reward).numpy()
+    assert (extra >= 0).all() and (extra > 0).any() and m["explore/bonus_rate"] > 0
+    # rows whose later steps were rewarded get more than their first step's bonus alone
+    first, _ = trainer.model_stage.reward(trainer.buffer.gather(batch.index.numpy()))
+    first_extra = (first - trainer.buffer.gather(batch.index.numpy()).reward).numpy()
+    assert (extra >= first_extra - 1e-6).all() and (extra > first_extra + 1e-6).any()
+    # a method without the bonus samples plain n-step batches
+    rad = debug_config(**{"train.steps": 10, "replay.n_step": 3})
+    assert not build_trainer(rad, fake_demos, tmp_path / "rad", progress=False).step_windows
+
+
 def test_n_step_is_validated_and_trains(tmp_path, fake_demos):
-    with pytest.raises(LatentnnError, match="not supported with method full"):
-        make_config("debug", {"env.task": "fake", "train.method": "full", "replay.n_step": 3})
     with pytest.raises(LatentnnError, match="n_step must be in"):
         make_config("debug", {"env.task": "fake", "replay.n_step": 0})
     from latentnn.checkpoint import find_checkpoint, load_state
