@@ -342,7 +342,8 @@ class ReplayConfig:
     """Env steps of the p_d decay (with demo_fraction_end)."""
     n_step: int = 1
     """n-step TD targets for SAC (DrQ-v2 uses 3): the -1 per step reaches a value n times
-    faster. 1 = the paper's. Not with method full (its bonus is per transition)."""
+    faster. 1 = the paper's. With method full each summed step adds its own exploration
+    bonus, discounted as its reward (``StepWindow``)."""
 
     def demo_fraction_at(self, step: int) -> float:
         """p_d at env step ``step`` (the decay schedule, when one is set)."""
