@@ -273,11 +273,11 @@ class ExplorationReward:
         if w is None:
             slots, next_obs, is_demo = batch.index, batch.next_obs, batch.is_demo
             reward, terminated = batch.reward, batch.terminated
-        else:  # every step the sum covers, flattened (step-major)
-            part = w.discount.flatten() > 0
-            slots, next_obs = w.index.flatten()[part], w.next_obs.flatten(0, 1)[part]
-            reward, terminated = w.reward.flatten()[part], w.terminated.flatten()[part]
-            is_demo = batch.is_demo.expand_as(w.index).flatten()[part]
+        else:  # every step of the window, flattened (step-major); a step past a sum's
+            # end repeats its last one (a cache hit) and is weighted 0 below
+            slots, next_obs = w.index.flatten(), w.next_obs.flatten(0, 1)
+            reward, terminated = w.reward.flatten(), w.terminated.flatten()
+            is_demo = batch.is_demo.expand_as(w.index).flatten()
         _, dist, t_star, T_star = self._lookup(slots, next_obs)
         step_reward, extra = dense_reward(
             reward.to(dist.device),
@@ -293,10 +293,12 @@ class ExplorationReward:
         if w is None:
             reward = step_reward
         else:
-            per_step = torch.zeros(w.discount.numel(), device=extra.device)
-            per_step[part.to(extra.device)] = extra
             disc = w.discount.to(extra.device)
-            reward = batch.reward.to(extra.device) + (disc * per_step.view_as(disc)).sum(0)
+            reward = batch.reward.to(extra.device) + (disc * extra.view_as(disc)).sum(0)
+            # the figures below count the steps the sums cover, once each
+            part = disc.flatten() > 0
+            extra, dist, t_star, T_star = extra[part], dist[part], t_star[part], T_star[part]
+            is_demo = is_demo.to(part.device)[part]
         got = extra != 0
         metrics = {
             "explore/bonus_rate": float(got.float().mean()),

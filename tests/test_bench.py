@@ -70,12 +70,13 @@ def test_csv_columns_and_sections(bench):
     # the debug batch fits in one encoder block, so there is no block comparison
     assert all(r["setting"].endswith("one encoder pass") for r in sac)
     assert {r["unit"] for r in sac} == {"updates/s"}
-    # explore: nearest + two hook variants per demo-set size
+    # explore: nearest + three hook variants per demo-set size
     explore = _rows(rows, "explore")
-    assert len(explore) == 3 * 4
-    assert {r["name"] for r in explore} == {"nearest", "hook, encode o'", "hook, cached"}
+    assert len(explore) == 4 * 4
+    names = {"nearest", "hook, encode o'", "hook, cached", "hook, 3-step"}
+    assert {r["name"] for r in explore} == names
     for n in ("100 ", "1,000 ", "10,000 ", "100,000 "):
-        assert sum(f", {n}demo states" in r["setting"] for r in explore) == 3
+        assert sum(f", {n}demo states" in r["setting"] for r in explore) == 4
     # loop: every method of the ladder (the default), plus the initial model fit of full
     loop = _rows(rows, "loop")
     assert [r["name"] for r in loop] == [*LADDER, "full"]

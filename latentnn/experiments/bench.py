@@ -64,7 +64,8 @@ SECTION_DOCS = {
     "latent batch size.",
     "explore": "`nearest`: exact nearest demo state of each o' latent. `hook, encode o'`: the "
     "full `ExplorationReward` call encoding every o'; `hook, cached`: with every o' latent "
-    "cached (the steady state of a model phase).",
+    "cached (the steady state of a model phase); `hook, 3-step`: cached, "
+    "for a 3-step batch, the bonus of each of its steps (`--replay.n-step 3`).",
     "replay": "`ReplayBuffer.bytes_per_transition()`: one frame (6 x H x W bytes) plus action, "
     "reward, terminated and valid; each episode stores one extra frame.",
     "baselines": "One `update` of each baseline agent on a random batch of the preset's size "
@@ -108,6 +109,25 @@ def random_batch(batch_size: int, image_size: int, device: torch.device, seed: i
     frames = torch.randint(0, 256, shape, dtype=torch.uint8, generator=g)
     batch = _script("explore_cost").make_batch(frames, torch.arange(batch_size) * 7)
     return replace(batch, **{k: v.to(device) for k, v in vars(batch).items() if v is not None})
+
+
+def with_steps(batch, n: int, seed: int = 1):
+    """``batch`` as an n-step batch whose ``StepWindow`` holds n random steps per row
+    (slots index + 0 .. n - 1, every step summed; step 0's o' is the batch's)."""
+    from latentnn.replay import StepWindow
+
+    g = torch.Generator().manual_seed(seed)
+    later = torch.randint(0, 256, (n - 1, *batch.next_obs.shape), dtype=torch.uint8, generator=g)
+    b = batch.index.numel()
+    steps = StepWindow(
+        index=batch.index[None] + torch.arange(n)[:, None],
+        next_obs=torch.cat([batch.next_obs[None], later.to(batch.next_obs.device)]),
+        reward=-torch.ones(n, b),
+        terminated=torch.zeros(n, b),
+        discount=0.99 ** torch.arange(n, dtype=torch.float32)[:, None].expand(n, b),
+    )
+    dev = batch.reward.device
+    return replace(batch, steps=StepWindow(**{k: v.to(dev) for k, v in vars(steps).items()}))
 
 
 def compute_paths(notes: list[str]) -> list[tuple[torch.device, bool]]:
@@ -321,10 +341,15 @@ def bench_explore(s: BenchSettings, notes: list[str]) -> Iterator[Figure]:
         setting = f"{s.explore_preset}, batch {b}, {n:,} demo states"
         ms = timeit(lambda index=index: index.nearest(queries), s.repeats)
         yield Figure("explore", "nearest", setting, *ms, "ms/batch", s.repeats)
-        for name, cache in (("hook, encode o'", False), ("hook, cached", True)):
+        windowed = with_steps(batch, 3)
+        for name, cache, sample in (
+            ("hook, encode o'", False, batch),
+            ("hook, cached", True, batch),
+            ("hook, 3-step", True, windowed),
+        ):
             hook = ExplorationReward(model, index, cfg.explore, crop, cache=cache)
-            hook(batch)  # fills the cache
-            ms = timeit(lambda hook=hook: hook(batch), s.repeats)
+            hook(sample)  # fills the cache
+            ms = timeit(lambda hook=hook, sample=sample: hook(sample), s.repeats)
             yield Figure("explore", name, setting, *ms, "ms/batch", s.repeats)
 
 
