@@ -31,6 +31,9 @@ declare -A VARIANTS=(
   # in phases every 1000 env steps, so the model has seen the states the agent visits (the
   # cpu preset's default since 2026-12-18; the flags keep this variant what it was)
   [full_fresh]="--latent.model-every 1000 --latent.max-updates 250"
+  # 3-step TD targets (with full: each summed step's own bonus), e.g.
+  # RUNS="full:n3 rad+is+vc:n3" (benchmarks/results/maze_n_step_actions_2026-12-18/)
+  [n3]="--replay.n-step 3"
 )
 lane() {  # seeds...
   for s in "$@"; do
