@@ -273,6 +273,10 @@ class ReplayBuffer:
         nxt = self._next_slot(slots)
         return self._batch(slots, nxt, self.rewards[slots], self.terminated[slots])
 
+    def _tensor(self, a: np.ndarray) -> torch.Tensor:
+        """A numpy array as a tensor on the buffer's device."""
+        return torch.from_numpy(np.ascontiguousarray(a)).to(self.device)
+
     def _batch(
         self,
         slots: np.ndarray,
@@ -282,11 +286,7 @@ class ReplayBuffer:
         discount: np.ndarray | None = None,
     ) -> Batch:
         """The transitions from ``slots`` to the frames at ``nxt``, on the buffer's device."""
-        dev = self.device
-
-        def put(a: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(a).to(dev)
-
+        put = self._tensor
         return Batch(
             obs=put(self.frames[slots]),
             action=put(self.actions[slots]),
@@ -305,8 +305,7 @@ class ReplayBuffer:
         ``sample`` would draw, without their next frames; ``frames`` > 1: each observation
         with the frames before it (``stacked_frames``)."""
         slots = self.sample_slots(batch_size, demo_fraction, rng)
-        obs = torch.from_numpy(self.stacked_obs(slots, frames)).to(self.device)
-        return obs, torch.from_numpy(self.actions[slots]).to(self.device)
+        return self._tensor(self.stacked_obs(slots, frames)), self._tensor(self.actions[slots])
 
     def stacked_obs(self, slots: np.ndarray, frames: int = 1) -> np.ndarray:
         """uint8 [B, 6 * frames, H, W]: each slot's frame with the ``frames - 1`` before it
@@ -366,11 +365,7 @@ class ReplayBuffer:
             disc.astype(np.float32),
         )
         if windows:
-            dev = self.device
-
-            def put(a: np.ndarray) -> torch.Tensor:
-                return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
-
+            put = self._tensor
             batch.steps = StepWindow(
                 index=put(step_slot),
                 next_obs=put(self.frames[self._next_slot(step_slot.ravel()).reshape(n, -1)]),
@@ -397,11 +392,7 @@ class ReplayBuffer:
             going = going & (self.terminated[cur] == 0)
             idx[k + 1] = cur = nxt
         steps = idx[:-1]
-        dev = self.device
-
-        def put(a: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
-
+        put = self._tensor
         return SeqBatch(
             obs=put(self.stacked_frames(idx, frames)),
             action=put(self.actions[steps] * mask[..., None]),
