@@ -347,9 +347,11 @@ class ReplayBuffer:
         done = np.zeros(len(slots), dtype=bool)
         going = np.ones(len(slots), dtype=bool)
         nxt = cur
-        step_slot, step_disc = np.empty((n, len(slots)), np.int64), np.zeros((n, len(slots)))
+        if windows:  # each step's slot, and its discount where the sum covers it
+            step_slot, step_disc = np.empty((n, len(slots)), np.int64), np.zeros((n, len(slots)))
         for i in range(n):
-            step_slot[i], step_disc[i] = cur, np.where(going, disc, 0.0)
+            if windows:
+                step_slot[i], step_disc[i] = cur, np.where(going, disc, 0.0)
             ret[going] += disc[going] * self.rewards[cur[going]]
             disc[going] *= gamma
             done[going] = self.terminated[cur[going]] > 0

@@ -38,11 +38,16 @@ class PixelLatent(nn.Module):
         return (obs_u8[:, 0, 0, :2].float() - 100) / 10
 
 
+def pixel_frame(x: float, y: float) -> np.ndarray:
+    """An 8 x 8 frame whose ``PixelLatent`` latent is (x, y)."""
+    f = np.zeros((6, 8, 8), np.uint8)
+    f[0, 0, 0], f[0, 0, 1] = round(10 * x + 100), round(10 * y + 100)
+    return f
+
+
 def hand_batch(points, is_demo=None, terminated=None):
     n = len(points)
-    nxt = torch.zeros(n, 6, 8, 8, dtype=torch.uint8)
-    for i, (x, y) in enumerate(points):
-        nxt[i, 0, 0, 0], nxt[i, 0, 0, 1] = round(10 * x + 100), round(10 * y + 100)
+    nxt = torch.from_numpy(np.stack([pixel_frame(x, y) for x, y in points]))
     return Batch(
         obs=torch.zeros_like(nxt),
         action=torch.zeros(n, 7),
@@ -309,12 +314,7 @@ def test_n_step_batch_gets_each_summed_steps_bonus_discounted():
     """sum_i gamma^i (r_{t+i} + bonus_i): the bonus of every step an n-step sum covers,
     each step's o' matched on its own slot, none past a truncation."""
     g = 0.5
-
-    def at(x, y):
-        f = np.zeros((6, 8, 8), np.uint8)
-        f[0, 0, 0], f[0, 0, 1] = round(10 * x + 100), round(10 * y + 100)
-        return f
-
+    at = pixel_frame
     far, close1, close3 = at(5, 5), at(2.0, 0.5), at(0.0, -0.5)  # bonus 0, 0.9, 0.9^3
     demo = Episode(
         obs=np.stack([far, far, far]),

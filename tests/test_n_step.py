@@ -115,8 +115,9 @@ def test_full_with_n_step_adds_the_bonus_of_every_summed_step(tmp_path, fake_dem
     extra = (reward - batch.reward).numpy()
     assert (extra >= 0).all() and (extra > 0).any() and m["explore/bonus_rate"] > 0
     # rows whose later steps were rewarded get more than their first step's bonus alone
-    first, _ = trainer.model_stage.reward(trainer.buffer.gather(batch.index.numpy()))
-    first_extra = (first - trainer.buffer.gather(batch.index.numpy()).reward).numpy()
+    one_step = trainer.buffer.gather(batch.index.numpy())
+    first, _ = trainer.model_stage.reward(one_step)
+    first_extra = (first - one_step.reward).numpy()
     assert (extra >= first_extra - 1e-6).all() and (extra > first_extra + 1e-6).any()
     # a method without the bonus samples plain n-step batches
     rad = debug_config(**{"train.steps": 10, "replay.n_step": 3})

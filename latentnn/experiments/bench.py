@@ -118,16 +118,18 @@ def with_steps(batch, n: int, seed: int = 1):
 
     g = torch.Generator().manual_seed(seed)
     later = torch.randint(0, 256, (n - 1, *batch.next_obs.shape), dtype=torch.uint8, generator=g)
-    b = batch.index.numel()
-    steps = StepWindow(
-        index=batch.index[None] + torch.arange(n)[:, None],
-        next_obs=torch.cat([batch.next_obs[None], later.to(batch.next_obs.device)]),
-        reward=-torch.ones(n, b),
-        terminated=torch.zeros(n, b),
-        discount=0.99 ** torch.arange(n, dtype=torch.float32)[:, None].expand(n, b),
+    b, dev = batch.index.numel(), batch.index.device
+    steps = torch.arange(n, device=dev)
+    return replace(
+        batch,
+        steps=StepWindow(
+            index=batch.index[None] + steps[:, None],
+            next_obs=torch.cat([batch.next_obs[None], later.to(dev)]),
+            reward=-torch.ones(n, b, device=dev),
+            terminated=torch.zeros(n, b, device=dev),
+            discount=(0.99 ** steps.float())[:, None].expand(n, b),
+        ),
     )
-    dev = batch.reward.device
-    return replace(batch, steps=StepWindow(**{k: v.to(dev) for k, v in vars(steps).items()}))
 
 
 def compute_paths(notes: list[str]) -> list[tuple[torch.device, bool]]:
