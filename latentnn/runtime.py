@@ -67,17 +67,25 @@ def cpu_autocast_dtype(fast: bool = True) -> torch.dtype | None:
 
 
 def watch_parent(
-    parent_pid: int, on_orphan: Callable[[], None], grace_s: float, poll_s: float = 1.0
+    parent_pid: int,
+    on_orphan: Callable[[], None],
+    grace_s: float,
+    poll_s: float = 1.0,
+    busy: Callable[[], bool] | None = None,
 ):
     """A daemon thread that calls ``on_orphan()`` once the parent process ``parent_pid`` is
-    gone (kill -9 included), then ends this process ``grace_s`` seconds later: a child
-    (sweep worker, async actor) never outlives the process that would read its results."""
+    gone (kill -9 included), then ends this process ``grace_s`` seconds later, or as soon
+    as ``busy()`` says its work has stopped: a child (sweep worker, async actor) never
+    outlives the process that would read its results, and does not wait out the grace
+    once there is nothing left to save."""
 
     def watch() -> None:
         while os.getppid() == parent_pid:
             time.sleep(poll_s)
         on_orphan()
-        time.sleep(grace_s)
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and (busy is None or busy()):
+            time.sleep(min(poll_s, max(0.0, deadline - time.monotonic())))
         os._exit(3)
 
     thread = threading.Thread(target=watch, name="parent-watchdog", daemon=True)

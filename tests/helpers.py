@@ -77,6 +77,25 @@ def cli_train_args(demos, run_dir, *extra: str) -> list[str]:
     return [sys.executable, "-m", "latentnn.cli", *train_args(demos, run_dir, *extra)]
 
 
+def record_pid_and_stop_on_sigterm(path: str, seconds: float = 60.0) -> None:
+    """A stand-in sweep run that stops cleanly on SIGTERM (as a training run does, after its
+    checkpoint): write this process's pid to ``path``, then sleep until the signal."""
+    import os
+    import signal
+    import time
+
+    from latentnn.experiments.runner import job_running
+
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    with job_running():
+        with open(path, "w") as f:
+            f.write(str(os.getpid()))
+        deadline = time.monotonic() + seconds
+        while not stop and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+
 def record_pid_and_sleep(path: str, seconds: float = 60.0) -> None:
     """A stand-in sweep job: write this process's pid to ``path``, then sleep."""
     import os

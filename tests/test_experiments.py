@@ -605,21 +605,27 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_sweep_worker_does_not_outlive_a_killed_sweep(tmp_path):
+@pytest.mark.parametrize("job", ["record_pid_and_sleep", "record_pid_and_stop_on_sigterm"])
+def test_sweep_worker_does_not_outlive_a_killed_sweep(tmp_path, job):
+    """A job that ignores SIGTERM's default (a training run checkpoints and returns) must not
+    keep its orphaned worker waiting for the watchdog's grace (ORPHAN_GRACE_S = 120 s)."""
     import signal
     import subprocess
     import sys
     import time
 
+    from latentnn.experiments.runner import ORPHAN_GRACE_S
+
+    assert ORPHAN_GRACE_S > 60
     pid_file = tmp_path / "worker.pid"
     code = (
         "import multiprocessing, os, time\n"
         "from concurrent.futures import ProcessPoolExecutor\n"
         "from latentnn.experiments.runner import init_worker\n"
-        "from tests.helpers import record_pid_and_sleep\n"
+        f"from tests.helpers import {job}\n"
         "pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context('spawn'),\n"
         "    initializer=init_worker, initargs=(1, os.getpid(), 0.2))\n"
-        f"pool.submit(record_pid_and_sleep, {str(pid_file)!r}, 120.0)\n"
+        f"pool.submit({job}, {str(pid_file)!r}, 120.0)\n"
         "time.sleep(120)\n"
     )
     parent = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parent.parent)
@@ -634,7 +640,7 @@ def test_sweep_worker_does_not_outlive_a_killed_sweep(tmp_path):
         deadline = time.monotonic() + 20
         while _alive(worker) and time.monotonic() < deadline:
             time.sleep(0.2)
-        assert not _alive(worker)  # the watchdog's SIGTERM ended it
+        assert not _alive(worker)  # the watchdog's SIGTERM ended it, or its run stopped
     finally:
         parent.kill()
         if pid_file.exists() and pid_file.read_text():

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import threading
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
@@ -96,19 +97,40 @@ def set_thread_env(threads: int) -> None:
 #: seconds a worker whose sweep process died gets to checkpoint (after SIGTERM) before it exits
 ORPHAN_GRACE_S = 120.0
 
+#: set while this process trains a run (``job_running``): an orphaned worker exits as soon
+#: as it is clear, instead of waiting out ORPHAN_GRACE_S with its checkpoint already written
+_JOB_RUNNING = threading.Event()
+
+
+@contextlib.contextmanager
+def job_running():
+    """Marks this process as busy with a run for the orphan watchdog of ``init_worker``."""
+    _JOB_RUNNING.set()
+    try:
+        yield
+    finally:
+        _JOB_RUNNING.clear()
+
 
 def init_worker(threads: int, parent_pid: int, poll_s: float = 1.0) -> None:
     """Initializer of a sweep's worker processes: thread counts, and a watchdog so that a
     worker never outlives its sweep. Without it, a worker whose sweep process is killed
     goes on training, then blocks for ever on handing its result to the dead process. The
     watchdog sends the worker SIGTERM when its parent is gone (a run then checkpoints and
-    stops, as on Ctrl-C) and ends the process ``ORPHAN_GRACE_S`` seconds later."""
+    stops, as on Ctrl-C) and ends the process once the run has stopped, at the latest
+    ``ORPHAN_GRACE_S`` seconds later."""
     import signal
 
     from latentnn.runtime import watch_parent
 
     set_thread_env(threads)
-    watch_parent(parent_pid, lambda: os.kill(os.getpid(), signal.SIGTERM), ORPHAN_GRACE_S, poll_s)
+    watch_parent(
+        parent_pid,
+        lambda: os.kill(os.getpid(), signal.SIGTERM),
+        ORPHAN_GRACE_S,
+        poll_s,
+        busy=_JOB_RUNNING.is_set,
+    )
 
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:
@@ -124,6 +146,7 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
     set_thread_env(spec.threads)
     try:
         with (
+            job_running(),
             open(run_dir / LOG_FILE, "a", buffering=1) as log,
             contextlib.redirect_stdout(log),
             contextlib.redirect_stderr(log),
