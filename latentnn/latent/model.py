@@ -162,7 +162,15 @@ def upsample_conv(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
     m = _PHASE_TAPS.to(conv.weight)
     kernel = torch.einsum("prd,ocde,qse->opqcrs", m, conv.weight, m).flatten(0, 2)
     bias = conv.bias.repeat_interleave(4) if conv.bias is not None else None
-    return F.pixel_shuffle(F.conv2d(x, kernel, bias, padding=1), 2)
+    y = F.conv2d(x, kernel, bias, padding=1)
+    # pixel shuffle by view + permute: the result is always contiguous, so the loss's
+    # full-size elementwise passes against the (contiguous) target images do not mix
+    # memory formats; F.pixel_shuffle keeps channels_last, and with it those passes and
+    # the shuffle itself took ~25% of a cpu-preset model update
+    b, c4, h, w = y.shape
+    return (
+        y.view(b, c4 // 4, 2, 2, h, w).permute(0, 1, 4, 2, 5, 3).reshape(b, c4 // 4, 2 * h, 2 * w)
+    )
 
 
 def _conv_block(c_in: int, c_out: int, stride: int) -> list[nn.Module]:
