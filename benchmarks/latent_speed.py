@@ -51,6 +51,17 @@ SIZES: dict[str, tuple[int, int, dict]] = {
         56,
         {"decoder_channels": 16, "decoder_hidden": 64, "dynamics_hidden": 128},
     ),
+    # the above with the release's model-encoder strides 2,2,2 (time it with --batch 64 too)
+    "cpu-c16-h64-d128-s222": (
+        64,
+        56,
+        {
+            "decoder_channels": 16,
+            "decoder_hidden": 64,
+            "dynamics_hidden": 128,
+            "encoder_strides": "2,2,2",
+        },
+    ),
 }
 
 

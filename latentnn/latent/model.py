@@ -165,8 +165,8 @@ def upsample_conv(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
     y = F.conv2d(x, kernel, bias, padding=1)
     # pixel shuffle by view + permute: the result is always contiguous, so the loss's
     # full-size elementwise passes against the (contiguous) target images do not mix
-    # memory formats; F.pixel_shuffle keeps channels_last, and with it those passes and
-    # the shuffle itself took ~25% of a cpu-preset model update
+    # memory formats (F.pixel_shuffle keeps channels_last): a cpu-preset decode, forward +
+    # backward against a target, 368 -> 329 ms (min of 10, one thread, loaded machine)
     b, c4, h, w = y.shape
     return (
         y.view(b, c4 // 4, 2, 2, h, w).permute(0, 1, 4, 2, 5, 3).reshape(b, c4 // 4, 2 * h, 2 * w)
