@@ -32,8 +32,14 @@ declare -A VARIANTS=(
   # cpu preset's default since 2026-12-18; the flags keep this variant what it was)
   [full_fresh]="--latent.model-every 1000 --latent.max-updates 250"
   # 3-step TD targets (with full: each summed step's own bonus), e.g.
-  # RUNS="full:n3 rad+is+vc:n3" (benchmarks/results/maze_n_step_actions_2026-12-18/)
-  [n3]="--replay.n-step 3"
+  # RUNS="full:n3 rad+is+vc:n3" (benchmarks/results/maze_n_step_actions_2026-12-18/); the
+  # latent model as the cpu preset had it then (32-channel decoder, model-encoder strides
+  # 2,1,1, batches of 128)
+  [n3]="--replay.n-step 3 --latent.encoder-strides 2,1,1 --latent.decoder-channels 32 --latent.batch-size 128"
+  # the same with the cheaper latent model the cpu preset has since (strides 2,2,2, a
+  # 16-channel decoder, batches of 64): RUNS="full:cheap_n3"
+  # (benchmarks/results/maze_cheap_model_2026-12-18/)
+  [cheap_n3]="--replay.n-step 3 --latent.encoder-strides 2,2,2 --latent.decoder-channels 16 --latent.batch-size 64"
 )
 lane() {  # seeds...
   for s in "$@"; do

@@ -584,9 +584,19 @@ PRESETS: dict[str, dict[str, Any]] = {
         "agent.critic_layernorm": True,
         # four stride-2 layers leave a 2x2 map at crop 56; two keep 9x9 (as at 112)
         "agent.encoder_strides": "2,2,1,1",
-        "latent.decoder_channels": 32,
+        # the latent model at ~1/4.5 of the cost per update of the one before (strides
+        # 2,1,1, a 32-channel decoder, batches of 128): the release's model-encoder strides
+        # 2,2,2, a 16-channel decoder and batches of 64, 0.49 vs 2.18 s (median, one thread,
+        # loaded; benchmarks/results/latent_speed_cheap_b{64,128}_avx2.md). On the medium
+        # maze (full, 3-step targets) the model's share of the wall clock fell from 0.59 to
+        # ~0.23 and every seed still converged; on the Lift demos its first phase does not
+        # collapse where the old one did (benchmarks/results/maze_cheap_model_2026-12-18/,
+        # benchmarks/results/latent_phase_probe/)
+        "latent.encoder_strides": "2,2,2",
+        "latent.decoder_channels": 16,
         "latent.decoder_hidden": 64,
         "latent.dynamics_hidden": 128,
+        "latent.batch_size": 64,
         # a fresher model than the paper's 5000-step schedule for the same budget (250
         # updates every 1000 env steps instead of 1000 every 5000): on pointmaze_medium (4
         # seeds) the online bonus rate before the first success was 0.25 (0.49 for a
