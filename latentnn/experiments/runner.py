@@ -139,6 +139,11 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
     Returns ``{"status": "done" | "interrupted" | "crashed", "step", "last_success_rate",
     "error"}``. A crash leaves its traceback in ``<run>/error.txt``.
     """
+    with job_running():  # to the last file written: done.json
+        return _execute_run(spec)
+
+
+def _execute_run(spec: RunSpec) -> dict[str, Any]:
     run_dir = Path(spec.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / ERROR_FILE).unlink(missing_ok=True)
@@ -146,7 +151,6 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
     set_thread_env(spec.threads)
     try:
         with (
-            job_running(),
             open(run_dir / LOG_FILE, "a", buffering=1) as log,
             contextlib.redirect_stdout(log),
             contextlib.redirect_stderr(log),
