@@ -22,7 +22,7 @@ Variants run one after another on the same buffer and with the same seed.
 from __future__ import annotations
 
 import argparse
-import csv
+import re
 import time
 from pathlib import Path
 
@@ -31,6 +31,7 @@ import torch
 
 from latentnn.config import make_config
 from latentnn.demos.io import load_demos
+from latentnn.experiments.bench_output import write_dict_rows
 from latentnn.latent.stage import LatentStage
 from latentnn.replay import ReplayBuffer
 from latentnn.runtime import make_runtime
@@ -38,15 +39,9 @@ from latentnn.runtime import make_runtime
 
 def parse_variant(text: str) -> tuple[str, dict[str, str]]:
     name, _, body = text.partition(":")
-    over: dict[str, str] = {}
-    key = None
-    for part in body.split(",") if body else []:
-        if "=" in part:
-            key, value = part.split("=", 1)
-            over[f"latent.{key}"] = value
-        elif key is not None:  # a value with commas (encoder_strides=2,2,2)
-            over[f"latent.{key}"] += "," + part
-    return name, over
+    # split at the commas that start a KEY=, so a value may hold commas (encoder_strides=2,2,2)
+    pairs = (kv.split("=", 1) for kv in re.split(r",(?=\w+=)", body) if kv)
+    return name, {f"latent.{key}": value for key, value in pairs}
 
 
 def probe(cfg, demos, buffer: ReplayBuffer, seed: int) -> dict[str, float]:
@@ -81,6 +76,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     demos, meta = load_demos(args.demos)
+    buffer = ReplayBuffer(demos[0].obs.shape[1:], demos[0].actions.shape[1], 8, demos)
     rows = []
     for text in args.variant:
         name, over = parse_variant(text)
@@ -88,16 +84,12 @@ def main() -> None:
             args.preset,
             {"env.image_size": meta["image_size"], "train.method": "full", **over},
         )
-        buffer = ReplayBuffer(demos[0].obs.shape[1:], demos[0].actions.shape[1], 8, demos)
         row = {"variant": name, **probe(cfg, demos, buffer, args.seed)}
         rows.append(row)
         cells = (f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items())
         print(" ".join(cells), flush=True)
     if args.out:
-        with open(args.out, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        write_dict_rows(args.out, rows)
 
 
 if __name__ == "__main__":
