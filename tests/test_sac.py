@@ -175,6 +175,22 @@ def test_cpu_runtime_keeps_channels_last_and_takes_bf16_only_where_native(monkey
         torch.set_num_threads(threads)
 
 
+@pytest.mark.parametrize(
+    "avx512_bf16, amx, native",
+    [(False, False, False), (True, False, True), (False, True, True), (True, True, True)],
+)
+def test_bf16_counts_as_native_only_with_avx512_bf16_or_amx(monkeypatch, avx512_bf16, amx, native):
+    """oneDNN says bf16 is supported on plain AVX-512 too, where it is emulated and slower
+    than fp32: that answer must not decide."""
+    import latentnn.runtime as rt
+
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True, raising=False)
+    assert rt.cpu_supports_bf16() is native
+    assert rt.cpu_autocast_dtype() == (torch.bfloat16 if native else None)
+
+
 def test_act_is_bounded_and_deterministic_when_asked():
     cfg = debug_config()
     agent = make_agent(cfg)
