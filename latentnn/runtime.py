@@ -29,11 +29,10 @@ def cpu_supports_bf16() -> bool:
     """True where the CPU computes bf16 natively (AVX-512 BF16 or AMX). oneDNN's own test
     (``torch.ops.mkldnn._is_mkldnn_bf16_supported``) also says yes on plain AVX-512, where
     it emulates bf16: on a 2-core Xeon with AVX-512 but neither, bf16 + channels_last took
-    388 ms per cpu-preset SAC update against 260 ms in fp32, and 640 vs 361 ms per
-    latent-model update (benchmarks/results/update_speed_avx512.md)."""
-    cpu = torch.cpu
+    388 ms per cpu-preset SAC update against 260 ms in fp32, and ~640 vs 361-406 ms
+    per latent-model update (benchmarks/results/update_speed_avx512.md)."""
     try:
-        return bool(cpu._is_avx512_bf16_supported() or cpu._is_amx_tile_supported())
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
     except (AttributeError, RuntimeError):
         return False
 
