@@ -37,7 +37,9 @@ def main() -> None:
     state = torch.load(ckpt / "state.pt", weights_only=False, map_location="cpu")
     cfg = from_dict(state["config"])
     demos, _ = load_demos(args.demos)
-    stage = LatentStage(cfg, demos, demos[0].obs.shape[1:], make_runtime(cfg.train), 7)
+    stage = LatentStage(
+        cfg, demos, demos[0].obs.shape[1:], make_runtime(cfg.train), demos[0].actions.shape[1]
+    )
     stage.load_state_dict(state["model"])
     z, eps = stage.index.latents, float(stage.index.epsilon)
     d2 = torch.cdist(z, z).pow(2)
@@ -51,7 +53,7 @@ def main() -> None:
     online = np.flatnonzero(np.load(ckpt / "replay_valid.npy"))[state["replay"]["num_demo_slots"] :]
     for name, idx in (("first", online[: args.frames]), ("last", online[-args.frames :])):
         zo = stage.model.embed(torch.as_tensor(np.asarray(frames[idx])))
-        near = torch.cdist(zo, z).pow(2).min(1).values < eps
+        near = stage.index.nearest(zo)[0] < eps  # the index's own distance (d^2 in release)
         print(
             f"{name} {len(idx)} online frames within epsilon of a demo frame: "
             f"{float(near.float().mean()):.3f}"
