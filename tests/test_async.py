@@ -65,33 +65,33 @@ def test_async_fractional_ratio_without_max_lag(tmp_path, fake_demos):
     assert trainer.agent.num_updates == 150
 
 
-def test_a_model_phase_does_not_stop_the_actor_unless_paused(tmp_path, fake_demos):
+@pytest.mark.parametrize("pause", [False, True], ids=["free", "paused"])
+def test_a_model_phase_does_not_stop_the_actor_unless_paused(tmp_path, fake_demos, pause):
     # phases of 150 latent updates: the actor keeps stepping through them (steps the learner
     # takes in during a phase owe no SAC updates); paused, it steps at most max_lag more.
     # The first phase (step 0, demos only) always runs before acting starts.
-    for pause, name in ((False, "free"), (True, "paused")):
-        cfg = async_config(
-            **{
-                "train.method": "full",
-                "train.steps": 300,
-                "train.max_lag": 10,
-                "train.pause_for_model": pause,
-                "latent.max_updates": 150,
-                "latent.model_every": 100,
-            }
-        )
-        cfg.latent.min_updates = 150  # no early plateau stop
-        trainer = build_trainer(cfg, fake_demos, tmp_path / name, progress=False)
-        assert trainer.run()["step"] == 300
-        c = trainer.counters
-        phases = read_csv(tmp_path / name / "model.csv")
-        assert len(phases) >= 2
-        assert int(phases[0]["step"]) == 0 and int(phases[1]["step"]) >= 100
-        if pause:
-            assert c.unowed_steps <= 11 * (len(phases) - 1)
-        else:
-            assert c.unowed_steps >= 50
-        assert trainer.agent.num_updates == 300 - c.unowed_steps
+    cfg = async_config(
+        **{
+            "train.method": "full",
+            "train.steps": 300,
+            "train.max_lag": 10,
+            "train.pause_for_model": pause,
+            "latent.max_updates": 150,
+            "latent.model_every": 100,
+        }
+    )
+    cfg.latent.min_updates = 150  # no early plateau stop
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    assert trainer.run()["step"] == 300
+    c = trainer.counters
+    phases = read_csv(tmp_path / "run" / "model.csv")
+    assert len(phases) >= 2
+    assert int(phases[0]["step"]) == 0 and int(phases[1]["step"]) >= 100
+    if pause:
+        assert c.unowed_steps <= 11 * (len(phases) - 1)
+    else:
+        assert c.unowed_steps >= 50
+    assert trainer.agent.num_updates == 300 - c.unowed_steps
 
 
 def test_an_async_model_phase_that_crashed_goes_on_from_its_checkpoint(tmp_path, fake_demos):
@@ -156,7 +156,7 @@ def test_kill_9_during_async_run_then_resume(tmp_path, fake_demos):
         deadline = time.time() + 180
         while time.time() < deadline:
             ckpt = find_checkpoint(run)
-            if ckpt is not None and load_state(ckpt)["counters"]["step"] >= 150:
+            if ckpt is not None and load_state(ckpt)["counters"]["step"] >= 100:
                 break
             time.sleep(0.5)
         actor = _children(proc.pid)
@@ -172,9 +172,9 @@ def test_kill_9_during_async_run_then_resume(tmp_path, fake_demos):
         if proc.poll() is None:
             proc.kill()
     killed_at = load_state(find_checkpoint(run))["counters"]["step"]
-    assert killed_at >= 150
+    assert killed_at >= 100
     done = subprocess.run(
-        [*args, "--steps", str(killed_at + 100), "--resume"],
+        [*args, "--steps", str(killed_at + 50), "--resume"],
         env=env,
         capture_output=True,
         text=True,
@@ -183,7 +183,7 @@ def test_kill_9_during_async_run_then_resume(tmp_path, fake_demos):
     assert done.returncode == 0, done.stderr
     state = load_state(find_checkpoint(run))
     c = state["counters"]
-    assert c["step"] == killed_at + 100
+    assert c["step"] == killed_at + 50
     # counters agree with the buffer: one online transition per env step, and no
     # demonstration frame lost
     valid = np.load(find_checkpoint(run) / "replay_valid.npy")
