@@ -22,8 +22,9 @@ TASK=${TASK:-pointmaze}
 BUDGET=${BUDGET:-5000}
 SEEDS=${SEEDS:-0 1 2}
 OUT=${OUT:-sweeps/baselines/$TASK}
-METHODS_A=${METHODS_A:-full modem}
-METHODS_B=${METHODS_B:-coder dreamerv2}
+# set but empty (METHODS_B=) leaves that lane idle
+METHODS_A=${METHODS_A-full modem}
+METHODS_B=${METHODS_B-coder dreamerv2}
 GRID=${GRID:-500}
 GRID_EPISODES=${GRID_EPISODES:-10}
 lane() {  # seed methods...
