@@ -79,6 +79,8 @@ class Counters:
     num_evals: int = 0
     release_evals: int = 0  # multiples of train.release_eval_every evaluated (or passed)
     last_model_step: int = -1
+    model_phases: int = 0  # latent-model phases finished
+    last_phase_steps: int = 0  # env steps acted while the last phase ran (async only)
     elapsed: float = 0.0  # wall seconds over all sessions of the run
     last_success_rate: float = float("nan")
     unowed_steps: int = 0  # async: env steps acted during model phases (owed no updates)
@@ -437,10 +439,17 @@ class Trainer:
         c = self.counters
         if self.model_stage is None:
             return
-        due = c.last_model_step < 0 or c.step - c.last_model_step >= self.cfg.latent.model_every
-        # a phase at the end of the budget would train a model nothing uses (a resumed run
-        # with a larger budget still gets it: last_model_step is unchanged)
-        if self._phase is not None or (due and c.step < self.cfg.train.steps):
+        l_cfg = self.cfg.latent
+        gap = l_cfg.model_every
+        if c.model_phases == 1 and l_cfg.second_phase_after > 0:
+            gap = l_cfg.second_phase_after
+        due = c.last_model_step < 0 or c.step - c.last_model_step >= gap
+        # a phase that would end at or after the budget's end trains a model nothing uses:
+        # in the async loop the actor goes on acting while it runs, about as many steps as
+        # in the last phase (a resumed run with a larger budget still gets it:
+        # last_model_step is unchanged)
+        ends_in_budget = c.step + c.last_phase_steps < self.cfg.train.steps
+        if self._phase is not None or (due and ends_in_budget):
             self._fit_model()  # (a phase a checkpoint left unfinished goes on first)
 
     def _fit_model(self) -> None:
@@ -466,6 +475,7 @@ class Trainer:
         def offer(state: dict[str, Any]) -> None:
             # its tensors are the live ones: kept only while a checkpoint is written from
             # it, or once the phase has stopped for a signal (no update comes after that)
+            state = {**state, "step_at_start": step_at_start}
             if self._signalled():
                 self._phase = state
                 return
@@ -476,6 +486,7 @@ class Trainer:
                 self._phase = None
 
         resume, self._phase = self._phase, None
+        step_at_start = c.step if resume is None else resume.get("step_at_start", c.step)
         if resume is not None:
             self.logger.message(
                 f"step {c.step}: the latent-model phase goes on from update "
@@ -509,7 +520,9 @@ class Trainer:
         if reason != "interrupted":  # (stopped by train.stop_at_success: the run ends)
             # counted from the phase's end: in async mode the actor acts during a phase,
             # and a phase that spans model_every steps must not start the next at once
+            c.last_phase_steps = c.step - step_at_start
             c.last_model_step = c.step
+            c.model_phases += 1
         self.logger.log(metrics, c.step)
         self.logger.message(
             f"step {c.step}: latent model {int(metrics.get('model/updates', 0))} updates in "

@@ -87,10 +87,14 @@ def test_a_model_phase_does_not_stop_the_actor_unless_paused(tmp_path, fake_demo
     phases = read_csv(tmp_path / "run" / "model.csv")
     assert len(phases) >= 2
     assert int(phases[0]["step"]) == 0 and int(phases[1]["step"]) >= 100
+    assert c.model_phases == len(phases)
     if pause:
         assert c.unowed_steps <= 11 * (len(phases) - 1)
+        assert c.last_phase_steps <= 11
     else:
         assert c.unowed_steps >= 50
+        # the env steps the last phase spanned are what the next one is expected to
+        assert 0 < c.last_phase_steps <= c.unowed_steps
     assert trainer.agent.num_updates == 300 - c.unowed_steps
 
 

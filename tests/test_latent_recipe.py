@@ -41,6 +41,8 @@ def test_release_recipe_sets_fields_and_flags_win():
         make_config("cpu", {"latent.encoder_strides": "2,2"})
     with pytest.raises(LatentnnError, match="latent.max_updates must be >= 1"):
         make_config("cpu", {"latent.max_updates": 0})
+    with pytest.raises(LatentnnError, match="latent.second_phase_after must be >= 0, got -1"):
+        make_config("cpu", {"latent.second_phase_after": -1})
 
 
 def test_encoder_strides_shrink_the_feature_map():

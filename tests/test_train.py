@@ -59,6 +59,37 @@ def test_full_trains_end_to_end_with_model_phases(tmp_path, fake_demos):
     assert all(float(r["explore/epsilon"]) > 0 for r in rows if r.get("explore/epsilon"))
 
 
+def test_the_second_phase_comes_second_phase_after_steps_after_the_first(tmp_path, fake_demos):
+    cfg = debug_config(
+        **{"train.method": "full", "train.steps": 300, "latent.second_phase_after": 50}
+    )
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    trainer.run()
+    phases = read_csv(tmp_path / "run" / "model.csv")
+    # demos only, then the first online phase after 50 steps, then every model_every (200)
+    assert [int(r["step"]) for r in phases] == [0, 50, 250]
+    assert trainer.counters.model_phases == 3
+    assert trainer.counters.last_phase_steps == 0  # the sync loop does not act in a phase
+
+
+@pytest.mark.parametrize(
+    "step, last_phase_steps, expected",
+    [(980, 0, True), (980, 19, True), (980, 20, False), (980, 300, False), (1000, 0, False)],
+)
+def test_a_phase_expected_to_end_past_the_budget_is_skipped(
+    tmp_path, fake_demos, step, last_phase_steps, expected
+):
+    cfg = debug_config(**{"train.method": "full", "train.steps": 1000})
+    trainer = build_trainer(cfg, fake_demos, tmp_path / "run", progress=False)
+    c = trainer.counters
+    c.step, c.last_model_step, c.model_phases = step, 500, 3  # due: 480 >= model_every 200
+    c.last_phase_steps = last_phase_steps
+    fitted = []
+    trainer._fit_model = lambda: fitted.append(c.step)
+    trainer._maybe_fit_model()
+    assert fitted == ([step] if expected else [])
+
+
 def test_resume_continues_counters_and_buffer(tmp_path, fake_demos):
     run = tmp_path / "run"
     cfg = debug_config(**{"train.steps": 150})
