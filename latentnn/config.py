@@ -442,7 +442,8 @@ class LatentConfig:
     """Env steps from the end of the first phase (demo frames only) to the second, the
     first on online frames (0 = model_every). A model that has seen only the demos can
     put every online frame within epsilon of one (Lift, cpu preset, seed 1: online bonus
-    rate 1.00 until the second phase at step 1230, 0.14 after it); the authors' release
+    rate 1.00 until the second phase at step 1230; with 300 here, until step 513, then
+    0.11; benchmarks/results/lift_second_phase_2026-12-18/). The authors' release
     retrains every 300 env steps."""
     max_updates: int = 3000
     """Cap on gradient updates per training phase."""

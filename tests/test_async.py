@@ -93,7 +93,7 @@ def test_a_model_phase_does_not_stop_the_actor_unless_paused(tmp_path, fake_demo
         assert c.last_phase_steps <= 11
     else:
         assert c.unowed_steps >= 50
-        # the env steps the last phase spanned are what the next one is expected to
+        # the env steps the last phase spanned: what the next one is expected to span
         assert 0 < c.last_phase_steps <= c.unowed_steps
     assert trainer.agent.num_updates == 300 - c.unowed_steps
 
