@@ -454,6 +454,9 @@ class Trainer:
 
     def _fit_model(self) -> None:
         c = self.counters
+        resume, self._phase = self._phase, None
+        # a resumed phase keeps the step it started at (its span counts from there)
+        step_at_start = c.step if resume is None else resume.get("step_at_start", c.step)
         self.logger.message(
             f"step {c.step}: training the latent model on {len(self.buffer)} transitions"
         )
@@ -485,8 +488,6 @@ class Trainer:
                 self.checkpoint()
                 self._phase = None
 
-        resume, self._phase = self._phase, None
-        step_at_start = c.step if resume is None else resume.get("step_at_start", c.step)
         if resume is not None:
             self.logger.message(
                 f"step {c.step}: the latent-model phase goes on from update "
