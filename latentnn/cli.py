@@ -83,12 +83,14 @@ def _rate(x: float) -> str:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from latentnn.run import build_trainer
+    from latentnn.runlock import hold_run
 
     cfg = make_config(args.preset, _overrides(args))
-    trainer = build_trainer(
-        cfg, args.demos, Path(args.run_dir), resume=args.resume, progress=not args.no_progress
-    )
-    summary = trainer.run()
+    with hold_run(Path(args.run_dir)) as run_dir:
+        trainer = build_trainer(
+            cfg, args.demos, run_dir, resume=args.resume, progress=not args.no_progress
+        )
+        summary = trainer.run()
     state = "interrupted, checkpoint saved" if summary["interrupted"] else "done"
     if summary["reached_target"] and not summary["interrupted"]:
         state = f"reached eval success >= {cfg.train.stop_at_success:g}"
@@ -189,11 +191,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         specs, workers=args.workers, ray_address=args.ray_address, gpus_per_run=args.gpus_per_run
     )
     print(sweep.format_table(rows))
-    bad = [r for r in rows if r["status"] in ("crashed", "interrupted")]
+    bad = [r for r in rows if r["status"] in ("crashed", "interrupted", "busy")]
     for r in rows:
+        run_dir = sweep.run_dir_for(out, r["task"], r["method"], r["seed"])
         if r["status"] == "crashed":
-            run_dir = sweep.run_dir_for(out, r["task"], r["method"], r["seed"])
             print(f"crashed: {run_dir}: {r['error'] or 'see error.txt'} ({run_dir / 'error.txt'})")
+        elif r["status"] == "busy":
+            print(f"busy: {run_dir}: {r['error']}; left as it is")
     return 1 if bad else 0
 
 

@@ -136,16 +136,25 @@ def init_worker(threads: int, parent_pid: int, poll_s: float = 1.0) -> None:
 def execute_run(spec: RunSpec) -> dict[str, Any]:
     """Train (or resume) one run; never raises for a failed run.
 
-    Returns ``{"status": "done" | "interrupted" | "crashed", "step", "last_success_rate",
-    "error"}``. A crash leaves its traceback in ``<run>/error.txt``.
+    Returns ``{"status": "done" | "interrupted" | "crashed" | "busy", "step",
+    "last_success_rate", "error"}``. A crash leaves its traceback in ``<run>/error.txt``;
+    ``busy``: another process holds the run folder (``latentnn.runlock``), nothing written.
     """
     with job_running():  # to the last file written: done.json
         return _execute_run(spec)
 
 
 def _execute_run(spec: RunSpec) -> dict[str, Any]:
-    run_dir = Path(spec.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    from latentnn.runlock import RunInUse, hold_run
+
+    try:
+        with hold_run(Path(spec.run_dir)) as run_dir:
+            return _execute_held_run(spec, run_dir)
+    except RunInUse as e:  # another sweep or `latentnn train` has it: leave its files alone
+        return {"status": "busy", "step": None, "last_success_rate": None, "error": str(e)}
+
+
+def _execute_held_run(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     (run_dir / ERROR_FILE).unlink(missing_ok=True)
     write_json(run_dir / META_FILE, {**asdict(spec), "started": time.time()})
     set_thread_env(spec.threads)

@@ -9,7 +9,9 @@ reads like the ``--method`` flag). Demos come from ``<demos-dir>/<task>.hdf5``,
 collected with the scripted policy when missing. Re-running the same command
 skips runs whose ``done.json`` covers the budget, resumes runs that have a
 checkpoint, and retries crashed ones; a crash is saved to ``<run>/error.txt``
-and the other runs go on.
+and the other runs go on. A run that another process is training (two sweeps over
+overlapping grids, or a ``latentnn train`` in the same folder: ``latentnn.runlock``) is
+left alone and reported ``busy``.
 
 Local runs go to a process pool (spawn context: each worker starts a fresh
 interpreter, so its OpenMP thread count is set before torch loads). With
@@ -18,6 +20,7 @@ interpreter, so its OpenMP thread count is set before torch loads). With
 
 from __future__ import annotations
 
+import collections
 import csv
 import math
 import multiprocessing
@@ -146,12 +149,16 @@ def last_eval(run_dir: Path) -> tuple[int | None, float | None]:
 
 
 def run_state(spec: RunSpec) -> str:
-    """``done``, ``partial`` (checkpoint, no done.json), ``crashed`` (error.txt) or ``new``."""
+    """``done``, ``running`` (another process holds it), ``partial`` (checkpoint, no
+    done.json), ``crashed`` (error.txt) or ``new``."""
     from latentnn.checkpoint import find_checkpoint
+    from latentnn.runlock import is_held
 
     run_dir = Path(spec.run_dir)
     if is_finished(run_dir, spec.budget):
         return "done"
+    if is_held(run_dir):
+        return "running"
     if (run_dir / ERROR_FILE).exists():
         return "crashed"
     return "partial" if find_checkpoint(run_dir) is not None else "new"
@@ -285,16 +292,20 @@ def run_sweep(
 ) -> list[dict[str, Any]]:
     """Skip finished runs, run the rest; returns one status row per spec (grid order)."""
     todo, results = [], {}
+    states = {spec.run_dir: run_state(spec) for spec in specs}
     for spec in specs:
-        state = run_state(spec)
-        if state == "done":
+        if states[spec.run_dir] == "done":
             results[spec.run_dir] = {"status": "skipped"}
+        elif states[spec.run_dir] == "running":
+            why = "in use by another process (a sweep or `latentnn train` training it)"
+            results[spec.run_dir] = {"status": "busy", "error": why}
         else:
             todo.append(spec)
+    counts = collections.Counter(states.values())
     log(
-        f"sweep: {len(specs)} runs, {len(specs) - len(todo)} already finished, "
-        f"{sum(run_state(s) == 'partial' for s in todo)} to resume, "
-        f"{sum(run_state(s) == 'crashed' for s in todo)} to retry"
+        f"sweep: {len(specs)} runs, {counts['done']} already finished, "
+        f"{counts['partial']} to resume, {counts['crashed']} to retry"
+        + (f", {counts['running']} in use by another process" if counts["running"] else "")
     )
 
     def on_result(spec: RunSpec, res: dict[str, Any]) -> None:
