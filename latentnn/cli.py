@@ -241,6 +241,13 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_status(args: argparse.Namespace) -> int:
+    from latentnn.experiments.status import collect_status, format_status
+
+    print(format_status(collect_status(Path(args.runs))))
+    return 0
+
+
 def _csv(text: str | None, cast=str) -> tuple | None:
     return None if text is None else tuple(cast(x) for x in text.split(",") if x)
 
@@ -461,6 +468,17 @@ def build_parser() -> argparse.ArgumentParser:
         "each other one is reported (default full)",
     )
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "status",
+        help="where the runs under a folder stand: state, steps, evals, speed, time left",
+        description="One line per run folder under --runs: done, running (with the pid of "
+        "the process training it), stopped (resumable) or crashed; env steps of its budget, "
+        "last and best eval success, the first step with success >= 0.8, recent env steps/s, "
+        "time left at that speed and when it last logged. Reads files only.",
+    )
+    p.add_argument("--runs", required=True, help="a sweep folder (or any folder of runs)")
+    p.set_defaults(func=cmd_status)
 
     p = sub.add_parser(
         "bench",

@@ -59,16 +59,25 @@ def hold_run(run_dir: Path) -> Iterator[Path]:
 
 
 def is_held(run_dir: Path) -> bool:
-    """True while some process holds ``run_dir`` (this one included)."""
+    """True while some process holds ``run_dir`` (this one included). A shared lock is
+    enough to tell: it conflicts only with a holder's exclusive one."""
     path = Path(run_dir) / LOCK_FILE
     if not path.exists():
         return False
     fd = os.open(path, os.O_RDONLY)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except OSError:
         return True
     else:
         return False
     finally:
         os.close(fd)
+
+
+def holder_pid(run_dir: Path) -> int | None:
+    """The pid holding ``run_dir``, or None when nobody does (or it wrote no pid yet)."""
+    if not is_held(run_dir):
+        return None
+    text = _holder(Path(run_dir) / LOCK_FILE)
+    return int(text.split()[1]) if text.startswith("pid ") else None

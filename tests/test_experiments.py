@@ -24,6 +24,7 @@ from latentnn.experiments import stats
 from latentnn.experiments.plots import plot_runs
 from latentnn.experiments.report import build_report, write_report
 from latentnn.experiments.results import load_runs
+from latentnn.experiments.status import collect_status
 from latentnn.experiments.sweep import (
     expand_grid,
     format_table,
@@ -35,6 +36,7 @@ from latentnn.experiments.sweep import (
 )
 from latentnn.experiments.sweep_demos import prepare_demos
 from latentnn.run import build_trainer
+from latentnn.runlock import hold_run
 
 # evaluate after every episode so a 60-step fake run has an eval curve
 FAST = {"train.eval_every": "1"}
@@ -550,6 +552,40 @@ def test_minutes_to_first_80_from_the_eval_clock(tmp_path):
     # cut at 200 steps, seed 1 never reached 0.8
     cut = {r["method"]: r for r in build_report(tmp_path, 50, max_step=200)["efficiency"]}
     assert cut["full"]["first_80_min"] == "5.0 ± 0.0 (1/2)"
+
+
+def test_status_tells_done_running_stopped_and_crashed_runs_apart(tmp_path, capsys):
+    root = tmp_path / "sw"
+    write_run(root, "lift", "full", 0, [0.0, 0.9, 1.0])
+    held = write_run(root, "lift", "full", 1, [0.0, 0.5], budget=1000, finished=False)
+    write_run(root, "lift", "rad", 0, [0.0, 0.0], budget=400, finished=False)
+    write_run(root, "lift", "rad", 1, [0.0], budget=400, finished=False, crashed=True)
+    with hold_run(held):
+        rows = {(st.run.method, st.run.seed): st for st in collect_status(root)}
+        assert main(["status", "--runs", str(root)]) == 0
+    assert {k: st.state for k, st in rows.items()} == {
+        ("full", 0): "done", ("full", 1): "running", ("rad", 0): "stopped",
+        ("rad", 1): "crashed",
+    }  # fmt: skip
+    running = rows[("full", 1)]
+    assert running.pid == os.getpid()
+    # write_run logs 10 env steps/s: 800 steps left at step 200 of 1000
+    assert running.steps_per_sec == 10.0 and running.eta_s == pytest.approx(80.0)
+    assert math.isnan(rows[("rad", 0)].eta_s)  # nobody is training it
+    assert 0 <= running.logged_s_ago < 600
+    out = capsys.readouterr().out.splitlines()
+    line = next(x for x in out if x.startswith("lift") and f"pid {os.getpid()}" in x)
+    assert "200/1000 (20%)" in line and "80 s" in line and "0.50" in line
+    done = next(x for x in out if "done" in x and "300/300" in x)
+    assert done.split()[6:9] == ["1.00", "1.00", "200"]  # last, best, first >= 0.8
+    # 300 + 200 + 200 + 100 of 300 + 1000 + 400 + 400 env steps
+    assert out[-1] == "4 runs: 1 done, 1 running, 1 stopped, 1 crashed; 38% of their env steps"
+    # nothing to show: one line, non-zero
+    assert main(["status", "--runs", str(tmp_path / "none")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["status", "--runs", str(tmp_path / "empty")]) == 2
+    assert "no runs under" in capsys.readouterr().err
 
 
 def test_bonus_selectivity_before_the_first_success_and_over_the_run(tmp_path):
