@@ -27,7 +27,7 @@ from latentnn.latent.model import (
     transition_matrix,
     upsample_conv,
 )
-from latentnn.latent.trainer import STOP_REASONS, ModelTrainer
+from latentnn.latent.trainer import STOP_REASONS, ModelTrainer, plateau_can_stop
 from latentnn.replay import Batch, ReplayBuffer
 
 torch.set_num_threads(1)
@@ -269,6 +269,31 @@ def test_trainer_plateau_waits_for_min_updates(fake_data):
     m = trainer.fit(buf, np.random.default_rng(0))
     assert m["model/updates"] == 60  # misses pile up, but the first allowed eval is at 60
     assert trainer.last_stop_reason == "plateau"
+
+
+@pytest.mark.parametrize(
+    "max_updates, at",
+    [(25, [25]), (30, [30]), (40, [10, 20, 30, 40]), (45, [10, 20, 30, 40])],
+)
+def test_held_out_loss_only_where_the_plateau_rule_can_stop_a_phase(fake_data, max_updates, at):
+    """Evaluations every 10 updates, patience 3: a plateau needs 4 evaluations, so a phase
+    of 25 or 30 updates is measured once, at its end; one of 40 or more at every 10th
+    (45 stops on its plateau at 40)."""
+    _, demos, online = fake_data
+    buf = make_buffer(demos, online)
+    model = ScriptedLossModel(lambda n: 5.0)
+    trainer = ModelTrainer(model, trainer_cfg(max_updates=max_updates), channels_last=False)
+    assert plateau_can_stop(trainer.cfg) == (max_updates >= 40)
+    seen, evaluate = [], trainer.evaluate
+    trainer.evaluate = lambda b, slots: seen.append(model.calls) or evaluate(b, slots)
+    m = trainer.fit(buf, np.random.default_rng(0))
+    assert seen == at and m["model/val_loss"] == 5.0
+    assert m["model/updates"] == at[-1]
+
+
+def test_cpu_preset_phases_cannot_plateau_and_the_paper_s_can():
+    assert not plateau_can_stop(make_config("cpu", {"env.task": "lift"}).latent)
+    assert plateau_can_stop(make_config("paper", {"env.task": "lift"}).latent)
 
 
 def test_trainer_stops_at_max_updates(fake_data):

@@ -10,7 +10,11 @@ Two stopping rules (tested), chosen by ``cfg.stop_mse``:
   held-out set of transitions is measured with fixed crops and fixed noise. An
   evaluation that does not beat the best so far by ``min_improvement``
   (relative) is a miss; after ``min_updates`` updates, ``patience`` consecutive
-  misses stop the phase ("plateau").
+  misses stop the phase ("plateau"). When the schedule leaves the rule no chance to
+  fire (fewer than ``patience + 1`` evaluations in ``max_updates``, or ``max_updates <
+  min_updates``: the cpu preset's 250 updates with evaluations every 100), the held-out
+  loss is measured once, at the end, for the log: the skipped evaluations cost ~5% of a
+  Lift phase at 10k env steps (988 held-out transitions = 6 updates each).
 
 ``max_updates`` caps every phase ("max_updates").
 
@@ -44,6 +48,14 @@ STOP_REASONS = ("max_updates", "plateau", "mse", "interrupted")
 # Held-out noise/crops are drawn from this seed at every evaluation, so two
 # evaluations differ only by the model.
 VAL_SEED = 12345
+
+
+def plateau_can_stop(cfg: LatentConfig) -> bool:
+    """Whether the plateau rule can end a phase before ``max_updates``: it needs the
+    first evaluation (the best so far) and ``patience`` misses after it, the last of them
+    at or after ``min_updates``."""
+    evals = math.ceil(cfg.max_updates / cfg.eval_every)
+    return cfg.stop_mse <= 0 and evals >= cfg.patience + 1 and cfg.max_updates >= cfg.min_updates
 
 
 class ModelTrainer:
@@ -196,6 +208,7 @@ class ModelTrainer:
             best, misses, updates = phase["best"], phase["misses"], phase["updates"]
             val_loss, spent, window = phase["val_loss"], phase["seconds"], list(phase["window"])
         reason = "max_updates"
+        plateau = plateau_can_stop(cfg)
 
         def state() -> dict[str, Any]:
             return {
@@ -224,7 +237,7 @@ class ModelTrainer:
                 if metrics["mse"] < cfg.stop_mse:
                     reason = "mse"
                     break
-            elif updates % cfg.eval_every == 0 or updates == cfg.max_updates:
+            elif updates == cfg.max_updates or (plateau and updates % cfg.eval_every == 0):
                 val_loss = self.evaluate(buffer, val_slots)
                 if not math.isfinite(best) or val_loss < best - cfg.min_improvement * abs(best):
                     best, misses = val_loss, 0
