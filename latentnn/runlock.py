@@ -39,6 +39,8 @@ def hold_run(run_dir: Path) -> Iterator[Path]:
     """Hold ``run_dir`` (made if missing) for the ``with`` block; raises ``RunInUse`` if
     another process holds it. The lock file keeps the holder's pid for that message."""
     run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise LatentnnError(f"{run_dir} is a file, not a run folder: choose another --run-dir")
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / LOCK_FILE
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)  # not inherited by spawned children

@@ -67,6 +67,12 @@ def test_train_into_a_held_run_is_one_error_line_and_touches_nothing(tmp_path, f
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is in use by pid" in err[0]
     assert files() == before
+    # a file where the run folder should be: one line, the file kept
+    afile = tmp_path / "notes.txt"
+    afile.write_text("mine")
+    assert main(train_args(fake_demos, afile, "--steps", "40")) == 2
+    assert "is a file, not a run folder" in capsys.readouterr().err
+    assert afile.read_text() == "mine"
     # once free, the same command resumes
     assert main(train_args(fake_demos, run, "--steps", "80", "--resume")) == 0
     assert "done: 80 env steps" in capsys.readouterr().out
