@@ -305,6 +305,19 @@ def test_rliable_computes_the_aggregates_where_its_layout_holds():
     assert (ours[2] - ours[1]) == pytest.approx(theirs[2] - theirs[1], rel=0.25)
 
 
+def test_curve_area_known_answers():
+    # 0 -> 0 at 100 -> 1 at 200, held to 400: (0 + 50 + 200) / 400
+    assert stats.curve_area([100, 200], [0.0, 1.0], 400) == pytest.approx(0.625)
+    assert stats.curve_area([100, 200], [1.0, 1.0], 200) == pytest.approx(0.75)
+    # the same final success, success 1000 steps sooner: a larger area
+    late = stats.curve_area([1000, 2000, 3000], [0.0, 0.0, 1.0], 4000)
+    soon = stats.curve_area([1000, 2000, 3000], [0.0, 1.0, 1.0], 4000)
+    assert (late, soon) == pytest.approx((0.375, 0.625))
+    # evaluations past the budget are left out; none: NaN
+    assert stats.curve_area([100, 500], [1.0, 0.0], 200) == pytest.approx(0.75)
+    assert math.isnan(stats.curve_area([], [], 100))
+
+
 def test_steps_to_first_success_and_convergence():
     steps = np.arange(1, 9) * 100
     curve = [0.0, 0.0, 0.3, 0.8, 0.9, 0.6, 0.8, 1.0]
@@ -454,16 +467,22 @@ def test_report_numbers_on_synthetic_sweep(tmp_path):
 
     md = rep["markdown"]
     assert "14 runs: 12 finished, 1 unfinished, 1 crashed" in md
-    assert "| lift | full | 3/3 | 0.90 ± 0.03 |" in md
     assert "| lift | rad | 3/5 | 0.10 ± 0.03 |" in md
-    assert "full > rad | 1.00 [1.00, 1.00] | 2 |" in md
+    assert "full > rad | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] | 2 |" in md
+    # area under the curve (trapezoids from (0, 0), budget 500): full 0.46 + 0.1 * final,
+    # rad 0.02 + 0.1 * final
+    assert final["lift", "full"]["area_mean"] == pytest.approx(0.55)
+    assert final["lift", "rad"]["area_mean"] == pytest.approx(0.04)
+    assert "| lift | full | 3/3 | 0.90 ± 0.03 | 0.55 ± 0.01 |" in md
+    (area,) = rep["improvement_area"]
+    assert (area["y"], area["p"], area["n_tasks"]) == ("rad", 1.0, 2)
     assert "| 200/500 | 0.50 |" in md and "RuntimeError: boom" in md
     assert "| lift | full | 3/3 | 0.90/0.90/0.80 |" in md
 
     # the CLI writes the report and every CSV; plot from the CLI too
     assert main(["report", "--runs", str(root), "--out", str(tmp_path / "rep")]) == 0
     for name in ("report.md", "runs.csv", "final_success.csv", "aggregate.csv",
-                 "improvement.csv", "efficiency.csv"):  # fmt: skip
+                 "improvement.csv", "improvement_area.csv", "efficiency.csv"):  # fmt: skip
         assert (tmp_path / "rep" / name).exists()
     runs_csv = read_csv(tmp_path / "rep" / "runs.csv")
     assert len(runs_csv) == 14 and {r["status"] for r in runs_csv} == {

@@ -5,7 +5,8 @@ Statistics use finished runs only (``done.json`` or a train.csv at the budget);
 unfinished and crashed runs are listed, and every run is in ``runs.csv``.
 A run's final success is the mean success rate of its last 3 evaluations. Writes
 ``report.md``, ``runs.csv``, ``final_success.csv``, ``aggregate.csv``,
-``improvement.csv`` and ``efficiency.csv``.
+``improvement.csv`` (P over final success), ``improvement_area.csv`` (P over the area
+under the success curve) and ``efficiency.csv``.
 """
 
 from __future__ import annotations
@@ -148,6 +149,7 @@ def build_report(
             fin = grouped.get(task, {}).get(method, [])
             scores = [r.final_success for r in fin]
             v = np.asarray([s for s in scores if not math.isnan(s)])
+            area = np.asarray([a for a in (r.curve_area for r in fin) if not math.isnan(a)])
             final_rows.append(
                 {
                     "task": task,
@@ -156,6 +158,8 @@ def build_report(
                     "n_finished": len(fin),
                     "mean": float(v.mean()) if len(v) else math.nan,
                     "std": float(v.std()) if len(v) else math.nan,
+                    "area_mean": float(area.mean()) if len(area) else math.nan,
+                    "area_std": float(area.std()) if len(area) else math.nan,
                 }
             )
             first = [r.first_success_step for r in fin]
@@ -187,8 +191,8 @@ def build_report(
                 }
             )
 
-    def scores_of(method: str) -> dict[str, list[float]]:
-        return {t: [r.final_success for r in bm.get(method, [])] for t, bm in grouped.items()}
+    def scores_of(method: str, score: str = "final_success") -> dict[str, list[float]]:
+        return {t: [getattr(r, score) for r in bm.get(method, [])] for t, bm in grouped.items()}
 
     agg_rows = []
     for method in methods:
@@ -210,16 +214,18 @@ def build_report(
             }
         )
 
-    poi_rows = []
-    if target in methods:
-        x = {t: s for t, s in scores_of(target).items() if s}
+    def improvement(score: str) -> list[dict[str, Any]]:
+        rows: list[dict[str, Any]] = []
+        if target not in methods:
+            return rows
+        x = {t: s for t, s in scores_of(target, score).items() if s}
         for other in methods:
             if other == target:
                 continue
-            y = {t: s for t, s in scores_of(other).items() if s}
+            y = {t: s for t, s in scores_of(other, score).items() if s}
             p, lo, hi = stats.probability_of_improvement_ci(x, y, num_bootstrap, seed=seed)
             common = set(x) & set(y)
-            poi_rows.append(
+            rows.append(
                 {
                     "x": target,
                     "y": other,
@@ -232,12 +238,14 @@ def build_report(
                     ),
                 }
             )
+        return rows
 
     report = {
         "runs": per_run,
         "final_success": final_rows,
         "aggregate": agg_rows,
-        "improvement": poi_rows,
+        "improvement": improvement("final_success"),
+        "improvement_area": improvement("curve_area"),
         "efficiency": eff_rows,
     }
     report["markdown"] = _markdown(Path(runs_dir), runs, report, num_bootstrap, evals)
@@ -269,13 +277,22 @@ def _markdown(
         ),
         "## Final success rate",
         "",
-        "Mean ± std (population std) over finished seeds.",
+        "Mean ± std (population std) over finished seeds. Area under the curve: the eval "
+        "success curve's area over the budget per env step (linear between evaluations "
+        "from 0 at step 0, the last value held to the budget), 1.0 = success from the "
+        "start: it still separates methods that all end at 1.0.",
         "",
     ]
     out += _table(
-        ("task", "method", "finished / runs", "final success"),
+        ("task", "method", "finished / runs", "final success", "area under the curve"),
         [
-            (r["task"], r["method"], f"{r['n_finished']}/{r['n_runs']}", _pm_row(r))
+            (
+                r["task"],
+                r["method"],
+                f"{r['n_finished']}/{r['n_runs']}",
+                _pm_row(r),
+                _pm_row({"mean": r["area_mean"], "std": r["area_std"]}),
+            )
             for r in rep["final_success"]
         ],
     )
@@ -307,22 +324,27 @@ def _markdown(
         out += [
             f"## Probability of improvement of `{rep['improvement'][0]['x']}`",
             "",
-            "P(X > Y): chance that a random finished run of X has a higher final success "
-            "than one of Y (ties count 1/2), averaged over tasks; 95% bootstrap CI.",
+            "P(X > Y): chance that a random finished run of X has a higher score than one "
+            "of Y (ties count 1/2), averaged over tasks; 95% bootstrap CI. Scores: final "
+            "success, and the area under the success curve (which counts how soon success "
+            "came).",
             "",
         ]
+        area = {r["y"]: r for r in rep["improvement_area"]}
         out += _table(
-            ("comparison", "P(X > Y) [95% CI]", "tasks", "computed by"),
+            ("comparison", "P(X > Y), final success [95% CI]",
+             "P(X > Y), area under the curve [95% CI]", "tasks", "computed by"),
             [
                 (
                     f"{r['x']} > {r['y']}",
                     _ci(r["p"], r["lo"], r["hi"]),
+                    _ci(area[r["y"]]["p"], area[r["y"]]["lo"], area[r["y"]]["hi"]),
                     r["n_tasks"],
                     r["computed_by"],
                 )
                 for r in rep["improvement"]
             ],
-        )
+        )  # fmt: skip
     out += [
         "## Sample efficiency",
         "",
@@ -443,7 +465,9 @@ def write_report(
     rep = build_report(runs_dir, num_bootstrap, seed, max_step, target, evals)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("runs", "final_success", "aggregate", "improvement", "efficiency"):
+    for name in (
+        "runs", "final_success", "aggregate", "improvement", "improvement_area", "efficiency"
+    ):  # fmt: skip
         rows = rep[name]
         if rows:
             _write_csv(out / f"{name}.csv", rows, list(rows[0]))

@@ -129,6 +129,12 @@ class RunResult:
         return float(self.model_phase_seconds.sum() / self.elapsed)
 
     @property
+    def curve_area(self) -> float:
+        """Area under the eval success curve over the budget, per env step
+        (``stats.curve_area``)."""
+        return stats.curve_area(self.eval_steps, self.eval_success, self.budget)
+
+    @property
     def last_success(self) -> float:
         """Success rate of the last evaluation (NaN when the run has none)."""
         return float(self.eval_success[-1]) if len(self.eval_success) else math.nan

@@ -249,6 +249,22 @@ def lowest_after_threshold(success: ArrayLike, threshold: float = 0.8) -> float:
     return float(p[hit[0] + 1 :].min())
 
 
+def curve_area(steps: ArrayLike, success: ArrayLike, budget: float) -> float:
+    """Area under the eval success curve over [0, ``budget``] env steps, divided by the
+    budget (in [0, 1]): linear between evaluations from (0, 0), the last evaluation's
+    value held to the budget. Unlike final success it still tells runs apart that all
+    end at 1.0: the sooner success comes, the larger it is. NaN without evaluations."""
+    s = np.asarray(steps, dtype=np.float64)
+    p = np.asarray(success, dtype=np.float64)
+    keep = s <= budget
+    s, p = s[keep], p[keep]
+    if budget <= 0 or not len(s):
+        return np.nan
+    x = np.concatenate([[0.0], s, [budget]])
+    y = np.concatenate([[0.0], p, [p[-1]]])
+    return float(np.sum((x[1:] - x[:-1]) * (y[1:] + y[:-1]) / 2) / budget)
+
+
 # ---- curves -------------------------------------------------------------------------
 def common_grid(step_arrays: Sequence[ArrayLike], num: int | None = None) -> np.ndarray:
     """A step grid shared by several eval curves.
