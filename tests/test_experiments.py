@@ -313,6 +313,8 @@ def test_curve_area_known_answers():
     late = stats.curve_area([1000, 2000, 3000], [0.0, 0.0, 1.0], 4000)
     soon = stats.curve_area([1000, 2000, 3000], [0.0, 1.0, 1.0], 4000)
     assert (late, soon) == pytest.approx((0.375, 0.625))
+    # in any order (steps are sorted first)
+    assert stats.curve_area([300, 100, 200], [1.0, 0.0, 1.0], 400) == pytest.approx(0.625)
     # evaluations past the budget are left out; none: NaN
     assert stats.curve_area([100, 500], [1.0, 0.0], 200) == pytest.approx(0.75)
     assert math.isnan(stats.curve_area([], [], 100))
@@ -579,6 +581,8 @@ def test_status_tells_done_running_stopped_and_crashed_runs_apart(tmp_path, caps
     held = write_run(root, "lift", "full", 1, [0.0, 0.5], budget=1000, finished=False)
     write_run(root, "lift", "rad", 0, [0.0, 0.0], budget=400, finished=False)
     write_run(root, "lift", "rad", 1, [0.0], budget=400, finished=False, crashed=True)
+    with (held / "eval.csv").open("a") as f:  # a row cut short: the file is being rewritten
+        f.write("300,0.9")
     with hold_run(held):
         rows = {(st.run.method, st.run.seed): st for st in collect_status(root)}
         assert main(["status", "--runs", str(root)]) == 0

@@ -51,6 +51,59 @@ def test_a_held_folder_is_refused_and_freed_when_its_holder_is_killed(tmp_path):
     assert not is_held(run)
 
 
+def test_a_probe_or_a_holder_ending_within_the_retry_window_does_not_refuse(tmp_path):
+    import fcntl
+    import threading
+
+    run = tmp_path / "run"
+    with hold_run(run):
+        pass
+    fd = os.open(run / ".lock", os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_SH)  # what `latentnn status` takes for an instant
+    threading.Timer(0.3, os.close, (fd,)).start()
+    with hold_run(run):  # waits out the probe instead of refusing
+        assert is_held(run)
+
+
+def test_without_flock_a_run_goes_on_unlocked_with_a_warning(tmp_path, monkeypatch, capsys):
+    import errno
+
+    from latentnn import runlock
+
+    def no_flock(fd, mode):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(runlock.fcntl, "flock", no_flock)
+    with hold_run(tmp_path / "run") as run:
+        assert not is_held(run)
+    assert "no file locking" in capsys.readouterr().err
+
+
+def test_train_and_sweep_runs_hold_their_folder_while_they_train(tmp_path, fake_demos, monkeypatch):
+    from latentnn.experiments import runner
+    from latentnn.train import Trainer
+
+    seen = []
+
+    def run(self):
+        seen.append(is_held(self.run_dir))
+        return {"interrupted": False, "reached_target": False, "step": 0, "episode": 0,
+                "last_success_rate": float("nan"), "elapsed": 0.0}  # fmt: skip
+
+    monkeypatch.setattr(Trainer, "run", run)
+    assert main(train_args(fake_demos, tmp_path / "run", "--steps", "40")) == 0
+    (spec,) = expand_grid(
+        ["fake"], ["rad+is+vc"], [0], tmp_path / "sw", preset="debug", budget=40,
+        demos_dir=fake_demos.parent,
+    )  # fmt: skip
+    monkeypatch.setattr(
+        runner, "_train", lambda spec, run_dir: run(type("T", (), {"run_dir": run_dir}))
+    )
+    assert runner.execute_run(spec)["status"] == "done"
+    assert seen == [True, True]
+    assert not is_held(tmp_path / "run") and not is_held(spec.run_dir)
+
+
 def test_train_into_a_held_run_is_one_error_line_and_touches_nothing(tmp_path, fake_demos, capsys):
     run = tmp_path / "run"
     assert main(train_args(fake_demos, run, "--steps", "40")) == 0
@@ -93,6 +146,7 @@ def test_a_sweep_leaves_a_held_run_alone_and_trains_the_rest(tmp_path, fake_demo
         assert res["status"] == "busy" and f"pid {proc.pid}" in res["error"]
         lines: list[str] = []
         rows = run_sweep(specs, workers=1, log=lines.append)
+        assert f"in use by pid {proc.pid}" in rows[1]["error"]
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)

@@ -153,10 +153,12 @@ FINAL_EVALS = 3
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
+    """The CSV's rows; a row cut short (a file being rewritten by a running trainer as a
+    column appears) is left out."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+        return [r for r in csv.DictReader(f) if None not in r.values() and None not in r]
 
 
 def _elapsed_from_train_csv(rows: list[dict[str, str]]) -> float | None:

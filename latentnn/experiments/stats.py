@@ -256,6 +256,8 @@ def curve_area(steps: ArrayLike, success: ArrayLike, budget: float) -> float:
     end at 1.0: the sooner success comes, the larger it is. NaN without evaluations."""
     s = np.asarray(steps, dtype=np.float64)
     p = np.asarray(success, dtype=np.float64)
+    order = np.argsort(s, kind="stable")
+    s, p = s[order], p[order]
     keep = s <= budget
     s, p = s[keep], p[keep]
     if budget <= 0 or not len(s):

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from latentnn.errors import LatentnnError
 from latentnn.experiments.results import RunResult, load_runs
-from latentnn.runlock import holder_pid
+from latentnn.runlock import holder_pid, is_held
 
 #: train.csv's throughput column (env steps per wall second over the last log interval)
 RATE_KEY = "time/steps_per_sec"
@@ -76,7 +76,7 @@ def run_status(run: RunResult, now: float | None = None) -> RunStatus:
     pid = holder_pid(run.path)
     if run.finished:
         state = "done"
-    elif pid is not None:
+    elif pid is not None or is_held(run.path):  # held, its pid not written yet
         state = "running"
     else:
         state = "crashed" if run.crashed else "stopped"
@@ -127,7 +127,7 @@ def format_status(rows: list[RunStatus]) -> str:
     for st in rows:
         r = st.run
         best = float(r.eval_success.max()) if len(r.eval_success) else math.nan
-        state = f"running (pid {st.pid})" if st.state == "running" else st.state
+        state = f"running (pid {st.pid})" if st.pid is not None else st.state
         body.append((
             r.task, r.label, str(r.seed), state,
             f"{r.steps}/{r.budget} ({100 * r.steps / max(r.budget, 1):.0f}%)",

@@ -46,6 +46,7 @@ from latentnn.experiments.runner import (
     is_finished,
     read_json,
 )
+from latentnn.runlock import holder_pid, is_held
 
 #: keys the grid sets itself; passing them as overrides is a mistake
 GRID_KEYS = ("env.task", "train.method", "train.seed", "train.steps", "train.num_threads")
@@ -152,7 +153,6 @@ def run_state(spec: RunSpec) -> str:
     """``done``, ``running`` (another process holds it), ``partial`` (checkpoint, no
     done.json), ``crashed`` (error.txt) or ``new``."""
     from latentnn.checkpoint import find_checkpoint
-    from latentnn.runlock import is_held
 
     run_dir = Path(spec.run_dir)
     if is_finished(run_dir, spec.budget):
@@ -297,7 +297,9 @@ def run_sweep(
         if states[spec.run_dir] == "done":
             results[spec.run_dir] = {"status": "skipped"}
         elif states[spec.run_dir] == "running":
-            why = "in use by another process (a sweep or `latentnn train` training it)"
+            pid = holder_pid(spec.run_dir)
+            who = f"pid {pid}" if pid is not None else "another process"
+            why = f"in use by {who} (a sweep or `latentnn train` training it)"
             results[spec.run_dir] = {"status": "busy", "error": why}
         else:
             todo.append(spec)
