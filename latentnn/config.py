@@ -478,6 +478,13 @@ class ExploreConfig:
     cache_latents: bool = True
     """Cache o' latents per replay slot, re-encoding only after a model update or an
     overwrite (benchmarks/results/explore_cost.md); False = encode every o' at sample time."""
+    shaping: str = "paper"
+    """How the bonus enters the reward. ``paper``: r + alpha^(T* - t*) r_e on a matched,
+    non-goal o' (paper Eq. "demo_reward"). ``potential``: the same value as a potential,
+    Phi(o) = alpha^(T* - t*) r_e where o is matched (else 0), added as
+    r + gamma^k Phi(o_{t+k}) - Phi(o_t) (Phi = 0 after a termination; k the steps a
+    batch row sums), which leaves the optimal policy unchanged (Ng et al. 1999): the
+    paper's form makes a state near the goal cost ~0 per step, as much as finishing."""
 
 
 @dataclass
@@ -852,6 +859,10 @@ def validate(cfg: Config) -> None:
         )
     if (dist := cfg.dreamer.actor_dist) not in ACTOR_DISTS:
         raise LatentnnError(f"dreamer.actor_dist must be {' or '.join(ACTOR_DISTS)}, got {dist!r}")
+    if cfg.explore.shaping not in ("paper", "potential"):
+        raise LatentnnError(
+            f"explore.shaping must be paper or potential, got {cfg.explore.shaping!r}"
+        )
     if cfg.explore.match not in ("paper", "release"):
         raise LatentnnError(f"explore.match must be paper or release, got {cfg.explore.match!r}")
     if cfg.latent.decoder not in ("upsample", "broadcast"):

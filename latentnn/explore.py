@@ -194,8 +194,8 @@ class ExplorationReward:
     model: the latent model whose encoder defines ADM; index: the demo index built
     on it (its ``match`` must be ``cfg.match``); cache: cache o' latents per slot
     (default ``cfg.cache_latents``) or encode every o' at sample time; crop_seed:
-    seeds the per-slot crops of ``match="release"``. Call ``on_model_update()`` after
-    each model training phase.
+    seeds the per-slot crops of ``match="release"``; gamma: the TD discount (potential
+    shaping of 1-step rows). Call ``on_model_update()`` after each model training phase.
     """
 
     def __init__(
@@ -206,6 +206,7 @@ class ExplorationReward:
         crop_size: int,
         cache: bool | None = None,
         crop_seed: int = 0,
+        gamma: float = 0.99,
     ) -> None:
         if crop_size != model.crop_size:
             raise ValueError(f"crop_size {crop_size} differs from the model's {model.crop_size}")
@@ -223,6 +224,9 @@ class ExplorationReward:
         self.model_version = 0
         self.use_cache = cfg.cache_latents if cache is None else bool(cache)
         self.cache = SlotCache(model.latent_dim, index.device)
+        # shaping "potential" also needs each row's o_t: cached per slot the same way
+        self.obs_cache = SlotCache(model.latent_dim, index.device)
+        self.gamma = float(gamma)
 
     def _encode(self, obs_u8: torch.Tensor, offsets=None) -> torch.Tensor:
         # float32 regardless of an enclosing autocast: the demo latents are float32
@@ -266,9 +270,72 @@ class ExplorationReward:
 
     @torch.no_grad()
     def __call__(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        """r_dense [B] of the batch; an n-step batch with ``steps`` gets the bonus of each
-        step it sums, discounted as its rewards: sum_i gamma^i (r_{t+i} + bonus_i)."""
+        """r_dense [B] of the batch (``cfg.shaping``: ``paper`` or ``potential``, see
+        ``_paper`` and ``_potential``) and the bonus metrics."""
         dev = batch.reward.device
+        shaped = self._potential if self.cfg.shaping == "potential" else self._paper
+        reward, got, extra, dist, t_star, T_star, is_demo = shaped(batch)
+        metrics = {
+            "explore/bonus_rate": float(got.float().mean()),
+            "explore/mean_bonus": float(extra.mean()),
+            "explore/epsilon": float(self.index.epsilon),
+            # steps to success of the nearest demo state, over the whole batch
+            "explore/mean_steps_to_goal": float((T_star - t_star).float().mean()),
+            "explore/mean_distance": float(dist.mean()),  # squared in release mode
+        }
+        # the same rate over the batch's online / demo rows alone (left out of a batch
+        # with no such row, so the loop's mean over updates only sees real rates)
+        is_demo = is_demo.to(got.device)
+        for name, rows in (("online", ~is_demo), ("demo", is_demo)):
+            if bool(rows.any()):
+                metrics[f"explore/{name}_bonus_rate"] = float(got[rows].float().mean())
+        if self.use_cache:
+            total = self.cache.hits + self.cache.misses
+            metrics["explore/cache_hit_rate"] = self.cache.hits / max(total, 1)
+        return reward.to(dev), metrics
+
+    def _potential(self, batch: Batch) -> tuple[torch.Tensor, ...]:
+        """Potential-based: r + gamma^k Phi(o_{t+k}) (1 - terminated) - Phi(o_t), Phi(o) =
+        alpha^(T* - t*) r_e where o is within epsilon of its nearest demo state, else 0.
+        Over any stretch of steps the added terms telescope, so an n-step row needs only
+        its first and last state. "Got the bonus" (the rates) = o_{t+k} is matched."""
+        w = batch.steps
+        if w is None:
+            slots, frames = batch.index, batch.next_obs
+            gamma_k = torch.full_like(batch.reward, self.gamma)
+        else:  # o_{t+k} is the next_obs of the last step the row sums (its cache key)
+            last = (w.discount > 0).sum(0).clamp(min=1) - 1
+            cols = torch.arange(last.numel(), device=last.device)
+            slots, frames = w.index[last, cols], w.next_obs[last, cols]
+            gamma_k = batch.discount
+        _, dist, t_star, T_star = self._lookup(slots, frames)
+        inside = self._inside(dist)
+        phi_next = torch.where(inside, self._value(t_star, T_star), 0.0)
+        cache = self.obs_cache if self.use_cache else None
+        _, dist_0, t_0, T_0 = (
+            cache.lookup(batch.index, batch.obs, self._match)
+            if cache is not None
+            else self._match(batch.obs, batch.index)
+        )
+        phi_now = torch.where(self._inside(dist_0), self._value(t_0, T_0), 0.0)
+        term = batch.terminated.to(phi_next.device)
+        extra = gamma_k.to(phi_next.device) * phi_next * (1 - term) - phi_now
+        reward = batch.reward.to(extra.device) + extra
+        return reward, inside, extra, dist, t_star, T_star, batch.is_demo
+
+    def _inside(self, dist: torch.Tensor) -> torch.Tensor:
+        eps = self.index.epsilon
+        return dist < eps if self.index.strict else dist <= eps
+
+    def _value(self, t_star: torch.Tensor, T_star: torch.Tensor) -> torch.Tensor:
+        """alpha^(T* - t*) r_e, float32."""
+        steps_to_go = (T_star - t_star).to(torch.float64)
+        alpha = torch.tensor(self.cfg.alpha, dtype=torch.float64)
+        return (torch.pow(alpha, steps_to_go) * self.cfg.bonus).to(torch.float32)
+
+    def _paper(self, batch: Batch) -> tuple[torch.Tensor, ...]:
+        """Paper Eq. "demo_reward" on o'; an n-step batch with ``steps`` gets the bonus of
+        each step it sums, discounted as its rewards: sum_i gamma^i (r_{t+i} + bonus_i)."""
         w = batch.steps
         if w is None:
             slots, next_obs, is_demo = batch.index, batch.next_obs, batch.is_demo
@@ -299,25 +366,7 @@ class ExplorationReward:
             part = disc.flatten() > 0
             extra, dist, t_star, T_star = extra[part], dist[part], t_star[part], T_star[part]
             is_demo = is_demo.to(part.device)[part]
-        got = extra != 0
-        metrics = {
-            "explore/bonus_rate": float(got.float().mean()),
-            "explore/mean_bonus": float(extra.mean()),
-            "explore/epsilon": float(self.index.epsilon),
-            # steps to success of the nearest demo state, over the whole batch
-            "explore/mean_steps_to_goal": float((T_star - t_star).float().mean()),
-            "explore/mean_distance": float(dist.mean()),  # squared in release mode
-        }
-        # the same rate over the batch's online / demo rows alone (left out of a batch
-        # with no such row, so the loop's mean over updates only sees real rates)
-        is_demo = is_demo.to(got.device)
-        for name, rows in (("online", ~is_demo), ("demo", is_demo)):
-            if bool(rows.any()):
-                metrics[f"explore/{name}_bonus_rate"] = float(got[rows].float().mean())
-        if self.use_cache:
-            total = self.cache.hits + self.cache.misses
-            metrics["explore/cache_hit_rate"] = self.cache.hits / max(total, 1)
-        return reward.to(dev), metrics
+        return reward, extra != 0, extra, dist, t_star, T_star, is_demo
 
     def on_model_update(self, version: int | None = None) -> None:
         """Re-encode the demos (new latents and epsilon) and drop cached entries.
@@ -328,3 +377,4 @@ class ExplorationReward:
         self.model_version = self.model_version + 1 if version is None else int(version)
         self.index.refresh()
         self.cache.invalidate()
+        self.obs_cache.invalidate()

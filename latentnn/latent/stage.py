@@ -47,8 +47,9 @@ class LatentStage:
             match=cfg.explore.match,
         )
         self.reward = ExplorationReward(
-            self.model, self.index, cfg.explore, crop, crop_seed=cfg.train.seed
-        )
+            self.model, self.index, cfg.explore, crop, crop_seed=cfg.train.seed,
+            gamma=cfg.agent.gamma,
+        )  # fmt: skip
 
     def fit(
         self,
