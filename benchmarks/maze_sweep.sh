@@ -40,6 +40,8 @@ declare -A VARIANTS=(
   # 16-channel decoder, batches of 64): RUNS="full:cheap_n3"
   # (benchmarks/results/maze_cheap_model_2026-12-18/)
   [cheap_n3]="--replay.n-step 3 --latent.encoder-strides 2,2,2 --latent.decoder-channels 16 --latent.batch-size 64"
+  # the same with the bonus as a potential (explore.shaping potential): RUNS="full:cheap_n3_potential"
+  [cheap_n3_potential]="--replay.n-step 3 --latent.encoder-strides 2,2,2 --latent.decoder-channels 16 --latent.batch-size 64 --explore.shaping potential"
 )
 lane() {  # seeds...
   for s in "$@"; do
