@@ -483,8 +483,9 @@ class ExploreConfig:
     non-goal o' (paper Eq. "demo_reward"). ``potential``: the same value as a potential,
     Phi(o) = alpha^(T* - t*) r_e where o is matched (else 0), added as
     r + gamma^k Phi(o_{t+k}) - Phi(o_t) (Phi = 0 after a termination; k the steps a
-    batch row sums), which leaves the optimal policy unchanged (Ng et al. 1999): the
-    paper's form makes a state near the goal cost ~0 per step, as much as finishing."""
+    batch row sums), which leaves the optimal policy unchanged (Ng et al. 1999); the
+    paper's form makes lingering on matched states near the goal cost ~0 per step instead
+    of r_live, halving finishing's lead over lingering (r_done 100: ~100 instead of ~200)."""
 
 
 @dataclass
