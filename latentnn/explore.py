@@ -94,10 +94,17 @@ def dense_reward(
     # Steps to go T* - t* as in the paper (t* the matched state's index in its demo, T*
     # that demo's length). The release uses the power T - t* + 1 (one extra factor
     # alpha = 0.98 everywhere); we keep the paper's T - t* in both modes.
+    scale = demo_value(t_star, T_star, alpha, bonus)
+    extra = torch.where(close, scale, torch.zeros_like(scale))
+    return reward.to(torch.float32) + extra, extra
+
+
+def demo_value(t_star: torch.Tensor, T_star: torch.Tensor, alpha: float, bonus: float):
+    """alpha^(T* - t*) r_e (float32 [B], computed in float64): the bonus of a state matched
+    to demo step t* of a demo of length T*."""
     steps_to_go = (T_star - t_star).to(torch.float64)
     scale = torch.pow(torch.tensor(alpha, dtype=torch.float64), steps_to_go) * bonus
-    extra = torch.where(close, scale, torch.zeros_like(scale)).to(torch.float32)
-    return reward.to(torch.float32) + extra, extra
+    return scale.to(torch.float32)
 
 
 class FrameFingerprint:
@@ -310,7 +317,7 @@ class ExplorationReward:
             gamma_k = batch.discount
         _, dist, t_star, T_star = self._lookup(slots, frames)
         inside = self._inside(dist)
-        phi_next = torch.where(inside, self._value(t_star, T_star), 0.0)
+        phi_next = torch.where(inside, self._value(t_star, T_star), 0.0)  # o_{t+k}
         cache = self.obs_cache if self.use_cache else None
         _, dist_0, t_0, T_0 = (
             cache.lookup(batch.index, batch.obs, self._match)
@@ -328,10 +335,7 @@ class ExplorationReward:
         return dist < eps if self.index.strict else dist <= eps
 
     def _value(self, t_star: torch.Tensor, T_star: torch.Tensor) -> torch.Tensor:
-        """alpha^(T* - t*) r_e, float32."""
-        steps_to_go = (T_star - t_star).to(torch.float64)
-        alpha = torch.tensor(self.cfg.alpha, dtype=torch.float64)
-        return (torch.pow(alpha, steps_to_go) * self.cfg.bonus).to(torch.float32)
+        return demo_value(t_star, T_star, self.cfg.alpha, self.cfg.bonus)
 
     def _paper(self, batch: Batch) -> tuple[torch.Tensor, ...]:
         """Paper Eq. "demo_reward" on o'; an n-step batch with ``steps`` gets the bonus of
