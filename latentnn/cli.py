@@ -473,7 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
         "status",
         help="where the runs under a folder stand: state, steps, evals, speed, time left",
         description="One line per run folder under --runs: done, running (with the pid of "
-        "the process training it), stopped (resumable) or crashed; env steps of its budget, "
+        "the process training it), reached (ended at --train.stop-at-success), stopped "
+        "(resumable) or crashed; env steps of its budget, "
         "last and best eval success, the first step with success >= 0.8, recent env steps/s, "
         "time left at that speed and when it last logged. Reads files only.",
     )

@@ -583,12 +583,17 @@ def test_status_tells_done_running_stopped_and_crashed_runs_apart(tmp_path, caps
     write_run(root, "lift", "rad", 1, [0.0], budget=400, finished=False, crashed=True)
     with (held / "eval.csv").open("a") as f:  # a row cut short: the file is being rewritten
         f.write("300,0.9")
+    # a run that ended at its train.stop_at_success (the main job's 0.8)
+    target = write_run(root, "lift", "rad", 2, [0.0, 0.9], budget=400, finished=False)
+    cfg = yaml.safe_load((target / "config.yaml").read_text())
+    cfg["train"]["stop_at_success"] = 0.8
+    (target / "config.yaml").write_text(yaml.safe_dump(cfg))
     with hold_run(held):
         rows = {(st.run.method, st.run.seed): st for st in collect_status(root)}
         assert main(["status", "--runs", str(root)]) == 0
     assert {k: st.state for k, st in rows.items()} == {
         ("full", 0): "done", ("full", 1): "running", ("rad", 0): "stopped",
-        ("rad", 1): "crashed",
+        ("rad", 1): "crashed", ("rad", 2): "reached",
     }  # fmt: skip
     running = rows[("full", 1)]
     assert running.pid == os.getpid()
@@ -601,8 +606,10 @@ def test_status_tells_done_running_stopped_and_crashed_runs_apart(tmp_path, caps
     assert "200/1000 (20%)" in line and "80 s" in line and "0.50" in line
     done = next(x for x in out if "done" in x and "300/300" in x)
     assert done.split()[6:9] == ["1.00", "1.00", "200"]  # last, best, first >= 0.8
-    # 300 + 200 + 200 + 100 of 300 + 1000 + 400 + 400 env steps
-    assert out[-1] == "4 runs: 1 done, 1 running, 1 stopped, 1 crashed; 38% of their env steps"
+    # 300 + 200 + 200 + 100 + 200 of 300 + 1000 + 400 + 400 + 400 env steps
+    assert out[-1] == (
+        "5 runs: 1 done, 1 reached, 1 running, 1 stopped, 1 crashed; 40% of their env steps"
+    )
     # nothing to show: one line, non-zero
     assert main(["status", "--runs", str(tmp_path / "none")]) == 2
     assert "is not a folder" in capsys.readouterr().err

@@ -6,6 +6,7 @@ the last and best evaluation, the step of the first evaluation >= 0.8, the recen
 the run last logged. States:
 
 - ``done``: the budget is reached;
+- ``reached``: it ended at its ``train.stop_at_success`` target (the last evaluation);
 - ``running``: a process holds the folder (``latentnn.runlock``; its pid is shown);
 - ``stopped``: unfinished and nobody holds it (a ``--resume`` or the same sweep goes on);
 - ``crashed``: like stopped, with ``error.txt`` from the last attempt.
@@ -21,10 +22,13 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
 from latentnn.errors import LatentnnError
 from latentnn.experiments.results import RunResult, load_runs
 from latentnn.runlock import holder_pid, is_held
 
+STATES = ("done", "reached", "running", "stopped", "crashed")
 #: train.csv's throughput column (env steps per wall second over the last log interval)
 RATE_KEY = "time/steps_per_sec"
 
@@ -78,6 +82,8 @@ def run_status(run: RunResult, now: float | None = None) -> RunStatus:
         state = "done"
     elif pid is not None or is_held(run.path):  # held, its pid not written yet
         state = "running"
+    elif _reached_target(run):
+        state = "reached"
     else:
         state = "crashed" if run.crashed else "stopped"
     stamps = [p.stat().st_mtime for p in (run.path / "train.csv", run.path / "eval.csv")
@@ -89,6 +95,16 @@ def run_status(run: RunResult, now: float | None = None) -> RunStatus:
         steps_per_sec=_last_rate(run.path),
         logged_s_ago=now - max(stamps) if stamps else math.nan,
     )
+
+
+def _reached_target(run: RunResult) -> bool:
+    """The run's last evaluation met its ``train.stop_at_success`` (so it ended there)."""
+    try:
+        cfg = yaml.safe_load((run.path / "config.yaml").read_text())
+        target = float(cfg["train"].get("stop_at_success") or 0.0)
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
+        return False
+    return target > 0 and len(run.eval_success) > 0 and run.last_success >= target
 
 
 def collect_status(root: Path) -> list[RunStatus]:
@@ -132,7 +148,7 @@ def format_status(rows: list[RunStatus]) -> str:
             r.task, r.label, str(r.seed), state,
             f"{r.steps}/{r.budget} ({100 * r.steps / max(r.budget, 1):.0f}%)",
             _rate(r.last_success), _rate(best), _step(r.first_80_step),
-            "-" if st.state == "done" else _rate(st.steps_per_sec),
+            "-" if st.state in ("done", "reached") else _rate(st.steps_per_sec),
             _duration(st.eta_s),
             "-" if math.isnan(st.logged_s_ago) else f"{_duration(st.logged_s_ago)} ago",
         ))  # fmt: skip
@@ -143,8 +159,7 @@ def format_status(rows: list[RunStatus]) -> str:
     counts = Counter(st.state for st in rows)
     done_steps = sum(min(st.run.steps, st.run.budget) for st in rows)
     budget = sum(st.run.budget for st in rows)
-    summary = ", ".join(f"{counts[k]} {k}" for k in ("done", "running", "stopped", "crashed")
-                        if counts[k])  # fmt: skip
+    summary = ", ".join(f"{counts[k]} {k}" for k in STATES if counts[k])
     lines.append(f"{len(rows)} runs: {summary}; {100 * done_steps / max(budget, 1):.0f}% of "
                  f"their env steps")  # fmt: skip
     return "\n".join(lines)
