@@ -154,3 +154,13 @@ def test_a_sweep_leaves_a_held_run_alone_and_trains_the_rest(tmp_path, fake_demo
     assert "1 in use by another process" in lines[0]
     assert sorted(p.name for p in busy.iterdir()) == [".lock"]
     assert run_state(specs[1]) == "new"  # free again: the next sweep trains it
+    # a file where a run folder should be: that run crashed, in one line, the file kept
+    (spec,) = expand_grid(
+        ["fake"], ["rad+is+vc"], [5], tmp_path / "sw", preset="debug", budget=40,
+        demos_dir=fake_demos.parent,
+    )  # fmt: skip
+    Path(spec.run_dir).parent.mkdir(parents=True, exist_ok=True)
+    Path(spec.run_dir).write_text("mine")
+    res = execute_run(spec)
+    assert res["status"] == "crashed" and "is a file, not a run folder" in res["error"]
+    assert Path(spec.run_dir).read_text() == "mine"

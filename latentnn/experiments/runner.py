@@ -145,6 +145,7 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
 
 
 def _execute_run(spec: RunSpec) -> dict[str, Any]:
+    from latentnn.errors import LatentnnError
     from latentnn.runlock import RunInUse, hold_run
 
     try:
@@ -152,6 +153,8 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
             return _execute_held_run(spec, run_dir)
     except RunInUse as e:  # another sweep or `latentnn train` has it: leave its files alone
         return {"status": "busy", "step": None, "last_success_rate": None, "error": str(e)}
+    except (LatentnnError, OSError) as e:  # no usable run folder (a file there, no access)
+        return {"status": "crashed", "step": None, "last_success_rate": None, "error": _line(e)}
 
 
 def _execute_held_run(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
