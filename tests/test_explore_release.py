@@ -310,12 +310,11 @@ def test_paper_mode_still_uses_the_centre_crop(release_setup):
     assert torch.equal(hook.match(batch)[0], z)  # no crops that move with the version
 
 
-def test_n_step_batch_gets_each_summed_steps_bonus_discounted():
-    """sum_i gamma^i (r_{t+i} + bonus_i): the bonus of every step an n-step sum covers,
-    each step's o' matched on its own slot, none past a truncation."""
-    g = 0.5
-    at = pixel_frame
-    far, close1, close3 = at(5, 5), at(2.0, 0.5), at(0.0, -0.5)  # bonus 0, 0.9, 0.9^3
+def line_episode_buffer() -> tuple[ReplayBuffer, int]:
+    """A buffer with one far-away demo and one online episode o_0 .. o_4 = (5, 5),
+    (2, 0.5), (7, 7), (0, -0.5), (5, 5) (LINE0 bonuses 0, 0.9, 0, 0.9^3, 0), truncated
+    after its 4 steps; returns it and the slot of the episode's first step."""
+    far = pixel_frame(5, 5)
     demo = Episode(
         obs=np.stack([far, far, far]),
         actions=np.zeros((2, 7), np.float32),
@@ -325,10 +324,17 @@ def test_n_step_batch_gets_each_summed_steps_bonus_discounted():
     )
     buf = ReplayBuffer((6, 8, 8), 7, 20, [demo])
     buf.start_episode(far)
-    for f in (close1, at(7, 7), close3, far):  # 4 steps, then the episode is truncated
-        buf.add(np.zeros(7, np.float32), -1.0, f, False)
+    for x, y in ((2.0, 0.5), (7, 7), (0.0, -0.5), (5, 5)):
+        buf.add(np.zeros(7, np.float32), -1.0, pixel_frame(x, y), False)
     buf.start_episode(far)
-    o = buf.num_demo_slots
+    return buf, buf.num_demo_slots
+
+
+def test_n_step_batch_gets_each_summed_steps_bonus_discounted():
+    """sum_i gamma^i (r_{t+i} + bonus_i): the bonus of every step an n-step sum covers,
+    each step's o' matched on its own slot, none past a truncation."""
+    g = 0.5
+    buf, o = line_episode_buffer()
     slots = np.array([o, o + 2, o + 3])
     want = [
         (-1 + 0.9) + g * -1 + g**2 * (-1 + 0.9**3),  # three steps

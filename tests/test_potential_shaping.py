@@ -10,36 +10,25 @@ import pytest
 import torch
 
 from latentnn.config import make_config
-from latentnn.demos.episode import Episode
 from latentnn.errors import LatentnnError
 from latentnn.explore import ExplorationReward
 from latentnn.latent.metric import DemoIndex
-from latentnn.replay import Batch, ReplayBuffer
-from tests.test_explore_release import LINE0, RELEASE, PixelLatent, pixel_frame
+from latentnn.replay import Batch
+from tests.test_explore_release import (
+    LINE0,
+    RELEASE,
+    PixelLatent,
+    line_episode_buffer,
+    pixel_frame,
+)
 
 POTENTIAL = dataclasses.replace(RELEASE, shaping="potential")
 G = 0.5
 # LINE0's demo states o_1..o_4 at (0, 0) ... (3, 0), T = 4, epsilon 1 (squared, strict):
 # Phi = 0.9^(4 - t*) within it, else 0
+# line_episode_buffer's states
 FAR, CLOSE1, OFF, CLOSE3 = (pixel_frame(*p) for p in ((5, 5), (2.0, 0.5), (7, 7), (0.0, -0.5)))
 PHI = {"far": 0.0, "close1": 0.9, "off": 0.0, "close3": 0.9**3}
-
-
-def episode_buffer() -> tuple[ReplayBuffer, int]:
-    """One online episode o_0 .. o_4 = far, close1, off, close3, far, then truncated."""
-    demo = Episode(
-        obs=np.stack([FAR, FAR, FAR]),
-        actions=np.zeros((2, 7), np.float32),
-        rewards=np.array([-1.0, 0.0], np.float32),
-        terminated=np.array([False, True]),
-        states=np.zeros((3, 1)),
-    )
-    buf = ReplayBuffer((6, 8, 8), 7, 20, [demo])
-    buf.start_episode(FAR)
-    for f in (CLOSE1, OFF, CLOSE3, FAR):
-        buf.add(np.zeros(7, np.float32), -1.0, f, False)
-    buf.start_episode(FAR)
-    return buf, buf.num_demo_slots
 
 
 def hook(cache: bool) -> ExplorationReward:
@@ -49,7 +38,7 @@ def hook(cache: bool) -> ExplorationReward:
 
 @pytest.mark.parametrize("cache", [True, False])
 def test_one_step_rows_add_gamma_phi_next_minus_phi_now(cache):
-    buf, o = episode_buffer()
+    buf, o = line_episode_buffer()
     h = hook(cache)
     reward, m = h(buf.gather(np.array([o, o + 1, o + 2, o + 3])))
     p = PHI
@@ -68,7 +57,7 @@ def test_one_step_rows_add_gamma_phi_next_minus_phi_now(cache):
 def test_n_step_rows_telescope_to_their_first_and_last_state(cache):
     """A 3-step row's shaped reward equals the discounted sum of its 1-step rows'; a row
     cut by the truncation stops at the episode's last frame."""
-    buf, o = episode_buffer()
+    buf, o = line_episode_buffer()
     h = hook(cache)
     one, _ = h(buf.gather(np.array([o, o + 1, o + 2, o + 3])))
     batch = buf.gather_n_step(np.array([o, o + 2, o + 3]), 3, G, windows=True)
@@ -97,7 +86,7 @@ def test_a_terminal_next_state_has_no_potential():
 
 
 def test_paper_shaping_is_unchanged_and_bad_values_are_refused():
-    buf, o = episode_buffer()
+    buf, o = line_episode_buffer()
     index = DemoIndex.from_latents([LINE0], match="release")
     paper = ExplorationReward(PixelLatent(), index, RELEASE, 8, gamma=G)
     reward, _ = paper(buf.gather(np.array([o, o + 1, o + 2, o + 3])))
