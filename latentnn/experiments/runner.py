@@ -10,7 +10,9 @@ A run folder of a sweep holds, besides the usual run files (``config.yaml``,
 - ``done.json``: the trainer's summary, written once the budget is reached;
   a sweep skips runs whose ``done.json`` covers the budget;
 - ``error.txt``: the traceback of the last failed attempt (removed when an
-  attempt starts).
+  attempt starts);
+- ``.lock``: held while a process trains the run (``latentnn.runlock``; it keeps that
+  process's pid).
 
 This module imports torch lazily, so a spawned worker can set its thread
 environment variables before torch is loaded.
