@@ -87,7 +87,7 @@ def dense_reward(
 
     ``strict``: the bonus test is ``dist < epsilon`` (release) instead of ``<=`` (paper).
     """
-    inside = dist < epsilon if strict else dist <= epsilon
+    inside = within(dist, epsilon, strict)
     # no bonus on goal steps: terminal ones, and those of fixed-length episodes, which do
     # not terminate but earn r_done > 0 (every other step earns r_live < 0)
     close = inside & (terminated == 0) & (reward <= 0)
@@ -97,6 +97,11 @@ def dense_reward(
     scale = demo_value(t_star, T_star, alpha, bonus)
     extra = torch.where(close, scale, torch.zeros_like(scale))
     return reward.to(torch.float32) + extra, extra
+
+
+def within(dist: torch.Tensor, epsilon: float, strict: bool) -> torch.Tensor:
+    """The match test: ``dist < epsilon`` (release, ``strict``) or ``dist <= epsilon``."""
+    return dist < epsilon if strict else dist <= epsilon
 
 
 def demo_value(t_star: torch.Tensor, T_star: torch.Tensor, alpha: float, bonus: float):
@@ -270,10 +275,14 @@ class ExplorationReward:
         nearest demo state [B] (squared in release mode), its t* [B], its demo's T* [B])."""
         return self._lookup(batch.index, batch.next_obs)
 
-    def _lookup(self, slots: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def _lookup(
+        self, slots: torch.Tensor, frames: torch.Tensor, cache: SlotCache | None = None
+    ) -> tuple[torch.Tensor, ...]:
+        """``_match`` of ``frames`` stored at ``slots``, through ``cache`` (default the o'
+        cache) when caching is on."""
         if self.use_cache:
-            return self.cache.lookup(slots, next_obs, self._match)
-        return self._match(next_obs, slots)
+            return (self.cache if cache is None else cache).lookup(slots, frames, self._match)
+        return self._match(frames, slots)
 
     @torch.no_grad()
     def __call__(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
@@ -316,23 +325,15 @@ class ExplorationReward:
             slots, frames = w.index[last, cols], w.next_obs[last, cols]
             gamma_k = batch.discount
         _, dist, t_star, T_star = self._lookup(slots, frames)
-        inside = self._inside(dist)
+        inside = within(dist, self.index.epsilon, self.index.strict)
         phi_next = torch.where(inside, self._value(t_star, T_star), 0.0)  # o_{t+k}
-        cache = self.obs_cache if self.use_cache else None
-        _, dist_0, t_0, T_0 = (
-            cache.lookup(batch.index, batch.obs, self._match)
-            if cache is not None
-            else self._match(batch.obs, batch.index)
-        )
-        phi_now = torch.where(self._inside(dist_0), self._value(t_0, T_0), 0.0)
+        _, dist_0, t_0, T_0 = self._lookup(batch.index, batch.obs, self.obs_cache)
+        inside_0 = within(dist_0, self.index.epsilon, self.index.strict)
+        phi_now = torch.where(inside_0, self._value(t_0, T_0), 0.0)
         term = batch.terminated.to(phi_next.device)
         extra = gamma_k.to(phi_next.device) * phi_next * (1 - term) - phi_now
         reward = batch.reward.to(extra.device) + extra
         return reward, inside, extra, dist, t_star, T_star, batch.is_demo
-
-    def _inside(self, dist: torch.Tensor) -> torch.Tensor:
-        eps = self.index.epsilon
-        return dist < eps if self.index.strict else dist <= eps
 
     def _value(self, t_star: torch.Tensor, T_star: torch.Tensor) -> torch.Tensor:
         return demo_value(t_star, T_star, self.cfg.alpha, self.cfg.bonus)

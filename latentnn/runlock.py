@@ -43,12 +43,19 @@ class RunInUse(LatentnnError):
     """Another process holds the run folder."""
 
 
-def _holder(path: Path) -> str:
+def lock_pid(run_dir: Path) -> int | None:
+    """The pid the last holder of ``run_dir`` wrote in its lock file (None: no lock file,
+    or no pid yet); whether that process still holds it is ``is_held``'s answer."""
     try:
-        pid = path.read_text().strip()
+        text = (Path(run_dir) / LOCK_FILE).read_text().strip()
     except OSError:
-        pid = ""
-    return f"pid {pid}" if pid.isdigit() else "another process"
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def _holder(run_dir: Path) -> str:
+    pid = lock_pid(run_dir)
+    return "another process" if pid is None else f"pid {pid}"
 
 
 def _try_lock(fd: int, mode: int) -> bool | None:
@@ -80,7 +87,7 @@ def hold_run(run_dir: Path) -> Iterator[Path]:
             time.sleep(0.05)
         if got is False:
             raise RunInUse(
-                f"{run_dir} is in use by {_holder(path)}: wait for that run to end or stop it"
+                f"{run_dir} is in use by {_holder(run_dir)}: wait for that run to end or stop it"
             )
         if got is None:
             print(
@@ -106,12 +113,3 @@ def is_held(run_dir: Path) -> bool:
         return _try_lock(fd, fcntl.LOCK_SH) is False
     finally:
         os.close(fd)
-
-
-def holder_pid(run_dir: Path) -> int | None:
-    """The pid written by the process holding ``run_dir``; None when nobody holds it or
-    the holder has not written its pid yet (``is_held`` tells those apart)."""
-    if not is_held(run_dir):
-        return None
-    text = _holder(Path(run_dir) / LOCK_FILE)
-    return int(text.split()[1]) if text.startswith("pid ") else None

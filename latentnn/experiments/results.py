@@ -63,6 +63,19 @@ class RunResult:
     ``full``); None for runs without a latent model."""
     model_phase_seconds: np.ndarray | None = None
     """float64 [P]: wall seconds of each of those phases (``model/seconds``)."""
+    steps_per_sec: float = math.nan
+    """train.csv's last ``time/steps_per_sec`` (the recent speed; NaN: none logged)."""
+    stop_at_success: float = 0.0
+    """The config's ``train.stop_at_success`` (0: the run goes to its budget)."""
+
+    @property
+    def reached_target(self) -> bool:
+        """The last evaluation met ``stop_at_success``: the run ended there on purpose."""
+        return (
+            self.stop_at_success > 0
+            and len(self.eval_success) > 0
+            and self.last_success >= self.stop_at_success
+        )
 
     @property
     def label(self) -> str:
@@ -166,13 +179,15 @@ def _elapsed_from_train_csv(rows: list[dict[str, str]]) -> float | None:
     evaluations and model phases included (the loop measures throughput on the wall clock)."""
     total, prev = 0.0, 0
     for r in rows:
-        step, sps = int(float(r["step"])), r.get("time/steps_per_sec", "")
+        step, sps = int(float(r["step"])), r.get(RATE_KEY, "")
         if sps not in ("", None) and float(sps) > 0:
             total += (step - prev) / float(sps)
             prev = step
     return total if prev else None
 
 
+#: train.csv's throughput column (env steps per wall second over the last log interval)
+RATE_KEY = "time/steps_per_sec"
 #: train.csv's column with the bonus rate over a batch's online transitions
 BONUS_KEY = "explore/online_bonus_rate"
 #: model.csv's column with the wall seconds of each latent-model phase
@@ -234,6 +249,7 @@ def load_run(path: Path, evals: str = "ours") -> RunResult | None:
     if elapsed is None:
         elapsed, estimated = _elapsed_from_train_csv(train), True
     finished = steps >= budget
+    rates = [float(r[RATE_KEY]) for r in train if r.get(RATE_KEY) not in ("", None)]
     return RunResult(
         path=path,
         task=str(cfg["env"]["task"]),
@@ -254,6 +270,8 @@ def load_run(path: Path, evals: str = "ours") -> RunResult | None:
         online_bonus_rate=online_bonus,
         model_steps=model_steps,
         model_phase_seconds=model_seconds,
+        steps_per_sec=rates[-1] if rates else math.nan,
+        stop_at_success=float(cfg["train"].get("stop_at_success") or 0.0),
     )
 
 

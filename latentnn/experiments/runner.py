@@ -30,6 +30,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from latentnn.errors import LatentnnError  # (neither imports torch)
+from latentnn.runlock import RunInUse, hold_run
+
 DONE_FILE = "done.json"
 ERROR_FILE = "error.txt"
 META_FILE = "sweep_run.json"
@@ -147,9 +150,6 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
 
 
 def _execute_run(spec: RunSpec) -> dict[str, Any]:
-    from latentnn.errors import LatentnnError
-    from latentnn.runlock import RunInUse, hold_run
-
     try:
         with hold_run(Path(spec.run_dir)) as run_dir:
             return _execute_held_run(spec, run_dir)

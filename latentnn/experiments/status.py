@@ -22,15 +22,12 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
 from latentnn.errors import LatentnnError
 from latentnn.experiments.results import RunResult, load_runs
-from latentnn.runlock import holder_pid, is_held
+from latentnn.experiments.sweep import text_table
+from latentnn.runlock import is_held, lock_pid
 
 STATES = ("done", "reached", "running", "stopped", "crashed")
-#: train.csv's throughput column (env steps per wall second over the last log interval)
-RATE_KEY = "time/steps_per_sec"
 
 
 @dataclass
@@ -38,10 +35,13 @@ class RunStatus:
     run: RunResult
     state: str
     pid: int | None
-    steps_per_sec: float
-    """NaN when train.csv has no rate yet."""
     logged_s_ago: float
     """Seconds since the run last wrote train.csv or eval.csv (NaN: neither exists)."""
+
+    @property
+    def steps_per_sec(self) -> float:
+        """The recent speed (``RunResult.steps_per_sec``; NaN when none is logged yet)."""
+        return self.run.steps_per_sec
 
     @property
     def eta_s(self) -> float:
@@ -51,38 +51,14 @@ class RunStatus:
         return max(self.run.budget - self.run.steps, 0) / self.steps_per_sec
 
 
-def _last_rate(path: Path) -> float:
-    """The last ``time/steps_per_sec`` in train.csv, read from the file's tail only."""
-    train = path / "train.csv"
-    try:
-        with train.open("rb") as f:
-            head = f.readline().decode().strip().split(",")
-            f.seek(0, 2)
-            f.seek(max(f.tell() - 65536, 0))
-            tail = f.read().decode(errors="replace").splitlines()
-    except OSError:
-        return math.nan
-    if RATE_KEY not in head:
-        return math.nan
-    col = head.index(RATE_KEY)
-    for line in reversed(tail[1:] if len(tail) > 1 else tail):
-        cells = line.split(",")
-        if len(cells) == len(head) and cells[col] not in ("", RATE_KEY):
-            try:
-                return float(cells[col])
-            except ValueError:
-                continue
-    return math.nan
-
-
 def run_status(run: RunResult, now: float | None = None) -> RunStatus:
     now = time.time() if now is None else now
-    pid = holder_pid(run.path)
+    held = is_held(run.path)
     if run.finished:
         state = "done"
-    elif pid is not None or is_held(run.path):  # held, its pid not written yet
+    elif held:
         state = "running"
-    elif _reached_target(run):
+    elif run.reached_target:
         state = "reached"
     else:
         state = "crashed" if run.crashed else "stopped"
@@ -91,20 +67,9 @@ def run_status(run: RunResult, now: float | None = None) -> RunStatus:
     return RunStatus(
         run=run,
         state=state,
-        pid=pid,
-        steps_per_sec=_last_rate(run.path),
+        pid=lock_pid(run.path) if held else None,  # None: held, its pid not written yet
         logged_s_ago=now - max(stamps) if stamps else math.nan,
     )
-
-
-def _reached_target(run: RunResult) -> bool:
-    """The run's last evaluation met its ``train.stop_at_success`` (so it ended there)."""
-    try:
-        cfg = yaml.safe_load((run.path / "config.yaml").read_text())
-        target = float(cfg["train"].get("stop_at_success") or 0.0)
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
-        return False
-    return target > 0 and len(run.eval_success) > 0 and run.last_success >= target
 
 
 def collect_status(root: Path) -> list[RunStatus]:
@@ -152,10 +117,7 @@ def format_status(rows: list[RunStatus]) -> str:
             _duration(st.eta_s),
             "-" if math.isnan(st.logged_s_ago) else f"{_duration(st.logged_s_ago)} ago",
         ))  # fmt: skip
-    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(head, widths)).rstrip()]
-    lines.append("  ".join("-" * w for w in widths))
-    lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)).rstrip() for b in body]
+    lines = text_table(head, body)
     counts = Counter(st.state for st in rows)
     done_steps = sum(min(st.run.steps, st.run.budget) for st in rows)
     budget = sum(st.run.budget for st in rows)

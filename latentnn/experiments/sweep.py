@@ -46,7 +46,7 @@ from latentnn.experiments.runner import (
     is_finished,
     read_json,
 )
-from latentnn.runlock import holder_pid, is_held
+from latentnn.runlock import is_held, lock_pid
 
 #: keys the grid sets itself; passing them as overrides is a mistake
 GRID_KEYS = ("env.task", "train.method", "train.seed", "train.steps", "train.num_threads")
@@ -297,7 +297,7 @@ def run_sweep(
         if states[spec.run_dir] == "done":
             results[spec.run_dir] = {"status": "skipped"}
         elif states[spec.run_dir] == "running":
-            pid = holder_pid(spec.run_dir)
+            pid = lock_pid(spec.run_dir)
             who = f"pid {pid}" if pid is not None else "another process"
             why = f"in use by {who} (a sweep or `latentnn train` training it)"
             results[spec.run_dir] = {"status": "busy", "error": why}
@@ -368,11 +368,14 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
         )
         for r in rows
     ]
+    return "\n".join(text_table(head, body))
+
+
+def text_table(head: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
+    """Left-aligned columns two spaces apart, a dashed rule under the head."""
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths))]
-    lines.append("  ".join("-" * w for w in widths))
-    lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)) for b in body]
-    return "\n".join(lines)
+    rows = [head, ["-" * w for w in widths], *body]
+    return ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
 
 
 def write_sweep_yaml(out: Path, specs: Sequence[RunSpec], command: str, **grid: Any) -> list[str]:
