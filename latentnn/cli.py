@@ -82,6 +82,7 @@ def _rate(x: float) -> str:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from latentnn.experiments.runner import clear_sweep_error
     from latentnn.run import build_trainer
     from latentnn.runlock import hold_run
 
@@ -90,6 +91,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         trainer = build_trainer(
             cfg, args.demos, run_dir, resume=args.resume, progress=not args.no_progress
         )
+        clear_sweep_error(run_dir)  # `latentnn status` would still call the run crashed
         summary = trainer.run()
     state = "interrupted, checkpoint saved" if summary["interrupted"] else "done"
     if summary["reached_target"] and not summary["interrupted"]:

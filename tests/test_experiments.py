@@ -37,6 +37,7 @@ from latentnn.experiments.sweep import (
 from latentnn.experiments.sweep_demos import prepare_demos
 from latentnn.run import build_trainer
 from latentnn.runlock import hold_run
+from tests.helpers import train_args
 
 # evaluate after every episode so a 60-step fake run has an eval curve
 FAST = {"train.eval_every": "1"}
@@ -167,6 +168,26 @@ def test_sweep_skips_finished_resumes_partial_reports_crash(tmp_path, demos_dir)
     assert (run0 / "done.json").stat().st_mtime_ns == mtime
     assert not (run2 / "error.txt").exists()
     assert json.loads((run2 / "done.json").read_text())["step"] == 60
+
+
+def test_train_by_hand_clears_a_sweeps_error_but_not_one_a_person_keeps(tmp_path, demos_dir):
+    specs = _fake_specs(tmp_path / "sw", demos_dir, [0], budget=20)
+    prepare_demos(specs, log=lambda s: None)
+    good_demos, specs[0].demos_path = specs[0].demos_path, str(tmp_path / "missing.hdf5")
+    assert [r["status"] for r in run_sweep(specs, workers=1, log=lambda s: None)] == ["crashed"]
+    run = Path(specs[0].run_dir)
+    assert run_state(specs[0]) == "crashed" and (run / "error.txt").exists()
+    # the run resumed by hand with the demos fixed: its sweep's traceback is stale
+    assert main(train_args(good_demos, run, "--resume", "--steps", "20")) == 0
+    assert not (run / "error.txt").exists()
+    assert run_state(specs[0]) == "partial"  # the sweep resumes it (no done.json of its own)
+    assert collect_status(tmp_path / "sw")[0].state == "done"
+    # a folder that is not a sweep's keeps its error.txt
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "error.txt").write_text("my notes\n")
+    assert main(train_args(good_demos, mine, "--steps", "20")) == 0
+    assert (mine / "error.txt").read_text() == "my notes\n"
 
 
 def test_cli_sweep_collects_demos_and_writes_sweep_yaml(tmp_path, capsys):

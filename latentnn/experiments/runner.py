@@ -159,6 +159,15 @@ def _execute_run(spec: RunSpec) -> dict[str, Any]:
         return {"status": "crashed", "step": None, "last_success_rate": None, "error": _line(e)}
 
 
+def clear_sweep_error(run_dir: Path) -> None:
+    """``latentnn train`` in a sweep's run folder (a resume by hand) is a new attempt: the
+    traceback of the sweep's last failed one is stale (a sweep's own retry removes it in
+    ``_execute_held_run``). Only a sweep's folder (it has ``sweep_run.json``) is touched: an
+    ``error.txt`` a person keeps elsewhere stays."""
+    if (run_dir / META_FILE).exists():
+        (run_dir / ERROR_FILE).unlink(missing_ok=True)
+
+
 def _execute_held_run(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     (run_dir / ERROR_FILE).unlink(missing_ok=True)
     write_json(run_dir / META_FILE, {**asdict(spec), "started": time.time()})
