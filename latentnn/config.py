@@ -543,6 +543,14 @@ class TrainConfig:
     num_threads: int = 0
     """torch threads; 0 = number of cores (async: the learner's, 0 = cores - 1; the actor
     uses one)."""
+    heap_reuse: bool = True
+    """On CPU under glibc (Linux): keep freed memory in the process for the next tensors
+    instead of handing every large block back to the kernel (``runtime.keep_heap``). Each
+    update allocates the same big activations again, and each handed-back block is
+    page-faulted in anew. cpu preset, one thread, 4 processes per setting: a latent-model update
+    3759 -> 230 page faults and 352 -> 302 ms, a SAC update 6683 -> 138 and 234 -> 188 ms
+    (medians; benchmarks/results/heap_reuse.md). The cost: the process keeps up to
+    ``runtime.HEAP_TRIM_BYTES`` of freed memory."""
     video_every_evals: int = 0
     """Save an eval video every this many evaluations (0 = never)."""
     video_size: int = 256

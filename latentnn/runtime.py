@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import os
 import threading
 import time
@@ -46,7 +47,35 @@ def make_runtime(cfg: TrainConfig) -> Runtime:
     device = torch.device("cuda" if use_cuda else "cpu")
     if not use_cuda:
         torch.set_num_threads(cfg.num_threads or len(os.sched_getaffinity(0)))
+        if cfg.heap_reuse:
+            keep_heap()
     return Runtime(device, autocast_dtype(device, cfg.fast_cpu), cfg.fast_cpu)
+
+
+# glibc mallopt parameters (malloc.h) and the values keep_heap sets
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+#: blocks up to this size come from the heap (reused) instead of their own mmap (returned
+#: to the kernel when freed): above the largest tensor of a paper-preset update (a batch
+#: of 128 float 6 x 128 x 128 images is 50 MB)
+HEAP_MMAP_BYTES = 256 << 20
+#: freed memory at the top of the heap is handed back only above this much
+HEAP_TRIM_BYTES = 512 << 20
+
+
+def keep_heap() -> bool:
+    """Have glibc's malloc keep freed memory for reuse (see ``TrainConfig.heap_reuse``):
+    large blocks come from the heap instead of their own mmap, and the heap is trimmed only
+    above ``HEAP_TRIM_BYTES``. Setting the thresholds also ends glibc's own adjustment of
+    them. Process-wide; True if set, False where the C library is not glibc (nothing
+    changes there)."""
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(
+        mallopt(_M_MMAP_THRESHOLD, HEAP_MMAP_BYTES) and mallopt(_M_TRIM_THRESHOLD, HEAP_TRIM_BYTES)
+    )
 
 
 def autocast_dtype(device: torch.device, fast: bool = True) -> torch.dtype | None:
