@@ -1,0 +1,61 @@
+"""Per-run table of a sweep's `full` runs: latent-model phases and their seconds, the
+model's share of the wall clock, the median SAC update and env step, and the learning
+figures (markdown on stdout).
+
+    .venv/bin/python benchmarks/model_share_table.py \
+        benchmarks/results/lift_model_share_2026-12-22/runs
+"""
+
+from __future__ import annotations
+
+import csv
+import statistics
+import sys
+from pathlib import Path
+
+from latentnn.experiments.results import load_runs
+
+
+def median_of(rows: list[dict], key: str) -> float:
+    vals = [float(r[key]) for r in rows if r.get(key)]
+    return statistics.median(vals) if vals else float("nan")
+
+
+def fmt(x: float, digits: int = 0) -> str:
+    return "-" if x != x else f"{x:.{digits}f}"
+
+
+def main() -> None:
+    root = Path(sys.argv[1])
+    cols = [
+        "variant", "seed", "latent phases", "model s", "s per update", "wall clock", "share",
+        "SAC update ms", "env step ms", "first success", "first >= 80%", "converged", "final",
+    ]  # fmt: skip
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for r in sorted(load_runs(str(root)), key=lambda r: (r.path.parts[-4], r.seed)):
+        phases = list(csv.DictReader(open(r.path / "model.csv")))
+        secs = sum(float(p["model/seconds"]) for p in phases)
+        updates = [int(float(p["model/updates"])) for p in phases]
+        train = list(csv.DictReader(open(r.path / "train.csv")))
+        per_phase = f"{len(phases)} x {updates[0]}" if len(set(updates)) == 1 else str(updates)
+        cells = [
+            r.path.parts[-4],
+            r.seed,
+            per_phase,
+            f"{secs:.0f}",
+            f"{secs / sum(updates):.2f}",
+            f"{r.elapsed / 60:.1f} min",
+            f"{r.model_share:.3f}",
+            fmt(median_of(train, "time/update_ms")),
+            fmt(median_of(train, "time/env_ms"), 1),
+            fmt(r.first_success_step),
+            fmt(r.first_80_step),
+            fmt(r.convergence_step),
+            f"{r.final_success:.2f}",
+        ]
+        print("| " + " | ".join(str(c) for c in cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
