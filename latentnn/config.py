@@ -543,14 +543,16 @@ class TrainConfig:
     num_threads: int = 0
     """torch threads; 0 = number of cores (async: the learner's, 0 = cores - 1; the actor
     uses one)."""
-    heap_reuse: bool = True
+    heap_reuse: bool = False
     """On CPU under glibc (Linux): keep freed memory in the process for the next tensors
-    instead of handing every large block back to the kernel (``runtime.keep_heap``). Each
-    update allocates the same big activations again, and each handed-back block is
-    page-faulted in anew. cpu preset, one thread, 4 processes per setting: a latent-model update
-    3759 -> 230 page faults and 352 -> 302 ms, a SAC update 6683 -> 138 and 234 -> 188 ms
-    (medians; benchmarks/results/heap_reuse.md). The cost: the process keeps up to
-    ``runtime.HEAP_TRIM_BYTES`` of freed memory."""
+    instead of handing large blocks back to the kernel (``runtime.keep_heap``), so they are
+    not page-faulted in again. In short benchmark processes (13 updates each; cpu preset,
+    one thread, 4 per setting) a latent-model update went 352 -> 302 ms and a SAC update
+    234 -> 188 ms, with 3759 -> 230 and 6683 -> 138 page faults per update
+    (benchmarks/results/heap_reuse.md); in 10k-step Lift `full` runs at the same load no
+    change showed (0.41-0.42 s per latent update and 274-282 ms per SAC update with it, 0.42
+    s and 268 ms without; benchmarks/results/lift_model_share_2026-12-22/), so it is off by
+    default. The cost: the process keeps up to ``runtime.HEAP_TRIM_BYTES`` of freed memory."""
     video_every_evals: int = 0
     """Save an eval video every this many evaluations (0 = never)."""
     video_size: int = 256
