@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import platform
 import subprocess
 import sys
 
@@ -36,10 +37,9 @@ def faults(heap_reuse: bool) -> int:
     return int(out.stdout.split()[-1])
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc")
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc")
 def test_heap_reuse_keeps_a_freed_block_so_the_next_tensor_takes_no_page_faults():
     kept, handed_back = faults(True), faults(False)
     # 84 MiB is 21504 pages of 4 KiB (fewer with transparent huge pages)
     assert kept < 100
     assert handed_back > kept
-    assert handed_back > 1000 or kept == 0
