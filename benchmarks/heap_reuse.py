@@ -117,6 +117,7 @@ def main() -> None:
             }
         )
     from latentnn.experiments.bench_output import machine_lines, write_dict_rows
+    from latentnn.experiments.report import markdown_table
 
     out = Path(args.out)
     write_dict_rows(out.with_suffix(".csv"), rows)
@@ -134,10 +135,7 @@ def main() -> None:
         f"updates then {args.repeats} timed; medians over the processes.",
         *([args.note] if args.note else []),
         "",
-        "| " + " | ".join(cols) + " |",
-        "|" + "---|" * len(cols),
-        *("| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows),
-        "",
+        *markdown_table(cols, [[r[c] for c in cols] for r in rows]),
     ]
     out.with_suffix(".md").write_text("\n".join(lines))
     for row in rows:

@@ -13,6 +13,7 @@ import statistics
 import sys
 from pathlib import Path
 
+from latentnn.experiments.report import markdown_table
 from latentnn.experiments.results import load_runs
 
 
@@ -31,11 +32,10 @@ def main() -> None:
         "variant", "seed", "latent phases", "model s", "s per update", "wall clock", "share",
         "SAC update ms", "env step ms", "first success", "first >= 80%", "converged", "final",
     ]  # fmt: skip
-    print("| " + " | ".join(cols) + " |")
-    print("|" + "---|" * len(cols))
+    rows = []
     for r in sorted(load_runs(str(root)), key=lambda r: (r.path.parts[-4], r.seed)):
-        phases = list(csv.DictReader(open(r.path / "model.csv")))
-        secs = sum(float(p["model/seconds"]) for p in phases)
+        phases = list(csv.DictReader(open(r.path / "model.csv")))  # for the update counts
+        secs = float(r.model_phase_seconds.sum())
         updates = [int(float(p["model/updates"])) for p in phases]
         train = list(csv.DictReader(open(r.path / "train.csv")))
         per_phase = f"{len(phases)} x {updates[0]}" if len(set(updates)) == 1 else str(updates)
@@ -54,7 +54,8 @@ def main() -> None:
             fmt(r.convergence_step),
             f"{r.final_success:.2f}",
         ]
-        print("| " + " | ".join(str(c) for c in cells) + " |")
+        rows.append(cells)
+    print("\n".join(markdown_table(cols, rows)))
 
 
 if __name__ == "__main__":

@@ -50,7 +50,8 @@ def _ci(point: float, lo: float, hi: float) -> str:
     return "-" if math.isnan(point) else f"{point:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
-def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
+def markdown_table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
+    """A markdown table's lines (and a blank one after it)."""
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(" --- " for _ in head) + "|"]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     return lines + [""]
@@ -283,7 +284,7 @@ def _markdown(
         "start: it still separates methods that all end at 1.0.",
         "",
     ]
-    out += _table(
+    out += markdown_table(
         ("task", "method", "finished / runs", "final success", "area under the curve"),
         [
             (
@@ -306,7 +307,7 @@ def _markdown(
         "definitions (`computed by`).",
         "",
     ]
-    out += _table(
+    out += markdown_table(
         ("method", "runs", "tasks", "IQM [95% CI]", "mean [95% CI]", "computed by"),
         [
             (
@@ -331,7 +332,7 @@ def _markdown(
             "",
         ]
         area = {r["y"]: r for r in rep["improvement_area"]}
-        out += _table(
+        out += markdown_table(
             ("comparison", "P(X > Y), final success [95% CI]",
              "P(X > Y), area under the curve [95% CI]", "tasks", "computed by"),
             [
@@ -358,7 +359,7 @@ def _markdown(
         "latent-model phases (model.csv `model/seconds`; method `full`).",
         "",
     ]
-    out += _table(
+    out += markdown_table(
         (
             "task",
             "method",
@@ -396,7 +397,7 @@ def _markdown(
         "success rate.",
         "",
     ]
-    out += _table(
+    out += markdown_table(
         ("task", "method", f"held >= {HOLD_FLOOR}", "lowest success after the first >= 80%"),
         [(r["task"], r["method"], r["held"], r["lowest_after_80"]) for r in rep["efficiency"]],
     )
@@ -413,7 +414,7 @@ def _markdown(
             "the demonstrations went.",
             "",
         ]
-        out += _table(
+        out += markdown_table(
             ("task", "method", "online bonus rate before the first success", "over the run"),
             [
                 (
@@ -430,7 +431,7 @@ def _markdown(
     if not pending:
         out += ["None: every run reached its budget.", ""]
     else:
-        out += _table(
+        out += markdown_table(
             ("run", "status", "steps / budget", "last success", "error"),
             [
                 (
