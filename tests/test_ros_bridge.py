@@ -340,6 +340,21 @@ def test_move_arrives_as_pose_stamped(rosgraph, client):
 
 @pytest.mark.ros
 @ros
+def test_a_gripper_node_that_subscribes_late_gets_the_last_command(rosgraph, client):
+    # a subscriber that connects after the command (a gripper node started late, or one
+    # that connected after the bridge's first command) still gets it: the topic is latched
+    reply = client.request("move", pose=client.call("state")["pose"], gripper=1.0, ttl_s=3.0)
+    assert reply["status"] == "ok", reply
+    cmd = ["rostopic", "echo", "-n", "1", "/fake/gripper_command"]
+    try:
+        out = subprocess.run(cmd, env=rosgraph.env, capture_output=True, text=True, timeout=20)
+    except subprocess.TimeoutExpired:
+        pytest.fail("a late subscriber got no gripper command within 20 s")
+    assert "data: 1.0" in out.stdout, out.stdout + out.stderr
+
+
+@pytest.mark.ros
+@ros
 def test_far_move_is_clipped_per_step_and_reset_steps_home(rosgraph, client):
     n = len(rosgraph.received())
     pose = client.call("state")["pose"]

@@ -194,7 +194,12 @@ class RosArm(Arm):
             self._grip_grasp = actionlib.SimpleActionClient(f"{ns}/grasp", gripper_msg.GraspAction)
         else:
             self._recover_pub = rospy.Publisher(cfg.recover_topic, Empty, queue_size=1)
-            self._grip_pub = rospy.Publisher(cfg.gripper_command_topic, Float64, queue_size=1)
+            # latched: ROS 1 drops what is published before a subscriber connects, and the
+            # bridge does not wait for a gripper node (a setup may have none), so a gripper
+            # node that connects late (or reconnects) gets the last command on connecting
+            self._grip_pub = rospy.Publisher(
+                cfg.gripper_command_topic, Float64, queue_size=1, latch=True
+            )
             self._Float64 = Float64
         self._Empty = Empty
         self._wait_ready()

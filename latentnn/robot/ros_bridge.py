@@ -21,7 +21,8 @@ deadlines, watchdog, and the safety clamp of every pose) drives a
 - **gripper**: franka_gripper's ``move`` (open) and ``grasp`` (close) actions,
   sent when the command changes sign; without franka_gripper, the command in
   [-1, 1] (-1 open, +1 closed) as ``std_msgs/Float64`` on
-  ``--gripper-command-topic``. The opening is read from
+  ``--gripper-command-topic`` (latched: a gripper node that connects late gets the
+  last command). The opening is read from
   ``--gripper-state-topic`` (``sensor_msgs/JointState``, the sum of the finger
   positions); with no message there, the state reports the commanded opening.
 - **recover**: ``franka_msgs/ErrorRecoveryActionGoal`` on
