@@ -142,6 +142,7 @@ latent:
   cov_noise: 0.0
   stop_mse: 0.0
   model_every: 1000
+  second_phase_after: 0
   max_updates: 250
   min_updates: 200
   eval_every: 100
@@ -155,6 +156,7 @@ explore:
   squared: false
   match: paper
   cache_latents: true
+  shaping: paper
 train:
   method: dreamerv2
   steps: 5000
@@ -174,6 +176,7 @@ train:
   device: auto
   fast_cpu: true
   num_threads: 1
+  heap_reuse: false
   video_every_evals: 0
   video_size: 256
   stop_at_success: 0.0
