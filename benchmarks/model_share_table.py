@@ -8,22 +8,17 @@ figures (markdown on stdout).
 
 from __future__ import annotations
 
-import csv
 import statistics
 import sys
 from pathlib import Path
 
-from latentnn.experiments.report import markdown_table
-from latentnn.experiments.results import load_runs
+from latentnn.experiments.report import fmt_number, markdown_table
+from latentnn.experiments.results import load_runs, read_rows
 
 
 def median_of(rows: list[dict], key: str) -> float:
     vals = [float(r[key]) for r in rows if r.get(key)]
     return statistics.median(vals) if vals else float("nan")
-
-
-def fmt(x: float, digits: int = 0) -> str:
-    return "-" if x != x else f"{x:.{digits}f}"
 
 
 def main() -> None:
@@ -34,10 +29,10 @@ def main() -> None:
     ]  # fmt: skip
     rows = []
     for r in sorted(load_runs(str(root)), key=lambda r: (r.path.parts[-4], r.seed)):
-        phases = list(csv.DictReader(open(r.path / "model.csv")))  # for the update counts
+        phases = read_rows(r.path / "model.csv")  # for the update counts
         secs = float(r.model_phase_seconds.sum())
         updates = [int(float(p["model/updates"])) for p in phases]
-        train = list(csv.DictReader(open(r.path / "train.csv")))
+        train = read_rows(r.path / "train.csv")
         per_phase = f"{len(phases)} x {updates[0]}" if len(set(updates)) == 1 else str(updates)
         cells = [
             r.path.parts[-4],
@@ -47,11 +42,11 @@ def main() -> None:
             f"{secs / sum(updates):.2f}",
             f"{r.elapsed / 60:.1f} min",
             f"{r.model_share:.3f}",
-            fmt(median_of(train, "time/update_ms")),
-            fmt(median_of(train, "time/env_ms"), 1),
-            fmt(r.first_success_step),
-            fmt(r.first_80_step),
-            fmt(r.convergence_step),
+            fmt_number(median_of(train, "time/update_ms"), 0),
+            fmt_number(median_of(train, "time/env_ms"), 1),
+            fmt_number(r.first_success_step, 0),
+            fmt_number(r.first_80_step, 0),
+            fmt_number(r.convergence_step, 0),
             f"{r.final_success:.2f}",
         ]
         rows.append(cells)

@@ -35,7 +35,8 @@ from latentnn.experiments.runner import ERROR_FILE
 BASELINE_TARGET = "full"
 
 
-def _fmt(x: float | None, digits: int = 2) -> str:
+def fmt_number(x: float | None, digits: int = 2) -> str:
+    """``x`` with ``digits`` decimals; "-" for None or NaN."""
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
@@ -438,7 +439,7 @@ def _markdown(
                     str(r.path),
                     r.status,
                     f"{r.steps}/{r.budget}",
-                    _fmt(r.last_success),
+                    fmt_number(r.last_success),
                     _error_line(r).replace("|", "/"),
                 )
                 for r in pending

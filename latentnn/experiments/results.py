@@ -165,9 +165,9 @@ class RunResult:
 FINAL_EVALS = 3
 
 
-def _rows(path: Path) -> list[dict[str, str]]:
-    """The CSV's rows; a row cut short (a file being rewritten by a running trainer as a
-    column appears) is left out."""
+def read_rows(path: Path) -> list[dict[str, str]]:
+    """The CSV's rows ([] if there is no file); a row cut short (a file being rewritten by
+    a running trainer as a column appears) is left out."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
@@ -216,19 +216,21 @@ def load_run(path: Path, evals: str = "ours") -> RunResult | None:
         return None
     budget = int(cfg["train"]["steps"])
     ns = EVALS[evals]
-    rows = _rows(path / f"{ns}.csv")
+    rows = read_rows(path / f"{ns}.csv")
     eval_steps = np.array([int(float(r["step"])) for r in rows], dtype=np.int64)
     eval_success = np.array([float(r[f"{ns}/success_rate"]) for r in rows], dtype=np.float64)
     eval_clock = None
     if rows and all(r.get(f"{ns}/wall_clock_s") for r in rows):
         eval_clock = np.array([float(r[f"{ns}/wall_clock_s"]) for r in rows], dtype=np.float64)
-    train = _rows(path / "train.csv")
+    train = read_rows(path / "train.csv")
     bonus = [r for r in train if r.get(BONUS_KEY) not in ("", None)]
     bonus_steps = online_bonus = None
     if bonus:
         bonus_steps = np.array([int(float(r["step"])) for r in bonus], dtype=np.int64)
         online_bonus = np.array([float(r[BONUS_KEY]) for r in bonus], dtype=np.float64)
-    phases = [r for r in _rows(path / "model.csv") if r.get(MODEL_SECONDS_KEY) not in ("", None)]
+    phases = [
+        r for r in read_rows(path / "model.csv") if r.get(MODEL_SECONDS_KEY) not in ("", None)
+    ]
     model_steps = model_seconds = None
     if phases:
         model_steps = np.array([int(float(r["step"])) for r in phases], dtype=np.int64)
