@@ -135,42 +135,34 @@ def apply_transition(
 
 
 # ---- networks -----------------------------------------------------------------
-# Nearest x2 upsampling then a 3x3 conv (padding 1) is, for each of the four output
-# phases (p, q) (row and column parity), a 3x3 conv of the low-resolution map whose
-# kernel adds up the taps that read the same source pixel: K_pq = M_p W M_q^T, with
-# M_p[r, dy] = 1 when kernel row dy of output row parity p reads source row offset r.
-_PHASE_TAPS = torch.tensor(
-    [
-        [[1.0, 0.0, 0.0], [0.0, 1.0, 1.0], [0.0, 0.0, 0.0]],  # even rows: r = -1, 0, 0
-        [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]],  # odd rows: r = 0, 0, +1
-    ]
+# Nearest x2 upsampling then a 3x3 conv (padding 1) is a transposed conv of the
+# low-resolution map (kernel 4, stride 2, padding 1). Along one axis, output 2i reads
+# upsampled rows 2i-1, 2i, 2i+1 = source rows i-1, i, i with conv taps W0, W1, W2, and
+# output 2i+1 reads source rows i, i, i+1: so source row i reaches output 2i with W1+W2,
+# 2i+1 with W0+W1, 2i-1 with W2 (tap 0 of the transposed kernel) and 2i+2 with W0.
+# Row k of _TRANSPOSED_TAPS says which 3x3 taps add up to tap k of the 4x4 kernel.
+_TRANSPOSED_TAPS = torch.tensor(
+    [[0.0, 0.0, 1.0], [0.0, 1.0, 1.0], [1.0, 1.0, 0.0], [1.0, 0.0, 0.0]]
 )
 
 
 def upsample_conv(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
     """``conv(interpolate(x, scale_factor=2, mode="nearest"))`` for a 3x3, padding-1
-    ``conv``, computed as one conv of ``x`` with 4 x C_out channels and a pixel shuffle.
+    ``conv``, computed as one transposed conv of ``x`` (kernel 4x4, stride 2).
 
-    The same function and gradients (to float rounding; ``conv`` keeps its parameters),
-    without building the upsampled map. For a layer with few output channels at full
-    size (the decoders' last: 6 image channels) it is 2-4x faster on CPU, fwd + bwd, and a
-    cpu-preset model update 1.3-1.4x; for the wide inner layers it is not
-    (benchmarks/results/decoder_upsample.md).
+    The same function and gradients (to float rounding; ``conv`` keeps its parameters, so
+    checkpoints are unchanged), without building the upsampled map: each output pixel
+    reads 2 x 2 source pixels instead of 3 x 3 upsampled ones (4/9 of the multiply-adds).
+    A cpu-preset latent-model update 1.3x faster than with the upsampling and a sub-pixel
+    last layer (benchmarks/results/decoder_upsample_2026-12-22.md).
     """
     if conv.kernel_size != (3, 3) or conv.padding != (1, 1) or conv.stride != (1, 1):
         raise ValueError("upsample_conv needs a 3x3 conv with stride 1 and padding 1")
-    m = _PHASE_TAPS.to(conv.weight)
-    kernel = torch.einsum("prd,ocde,qse->opqcrs", m, conv.weight, m).flatten(0, 2)
-    bias = conv.bias.repeat_interleave(4) if conv.bias is not None else None
-    y = F.conv2d(x, kernel, bias, padding=1)
-    # pixel shuffle by view + permute: the result is always contiguous, so the loss's
-    # full-size elementwise passes against the (contiguous) target images do not mix
-    # memory formats (F.pixel_shuffle keeps channels_last): a cpu-preset decode, forward +
-    # backward against a target, 368 -> 329 ms (min of 10, one thread, loaded machine)
-    b, c4, h, w = y.shape
-    return (
-        y.view(b, c4 // 4, 2, 2, h, w).permute(0, 1, 4, 2, 5, 3).reshape(b, c4 // 4, 2 * h, 2 * w)
-    )
+    taps = _TRANSPOSED_TAPS.to(conv.weight)
+    kernel = torch.einsum("kd,oide,le->iokl", taps, conv.weight, taps)  # [C_in, C_out, 4, 4]
+    if x.is_contiguous(memory_format=torch.channels_last) and not x.is_contiguous():
+        kernel = kernel.contiguous(memory_format=torch.channels_last)
+    return F.conv_transpose2d(x, kernel, conv.bias, stride=2, padding=1)
 
 
 def _conv_block(c_in: int, c_out: int, stride: int) -> list[nn.Module]:
@@ -230,8 +222,8 @@ class Decoder(nn.Module):
     """D_theta: float [B, latent_dim] -> float [B, 6, H, W] (mean image, [0, 1] scale).
 
     MLP to ``decoder_channels x H/8 x W/8``, then 3 x (nearest upsample x2 + conv3x3)
-    with ReLU between; the last conv outputs the 6 image channels (computed by
-    ``upsample_conv``).
+    with ReLU between, each computed by ``upsample_conv``; the last conv outputs the 6
+    image channels.
     """
 
     def __init__(self, out_shape: tuple[int, int, int], cfg: LatentConfig) -> None:
@@ -258,8 +250,8 @@ class Decoder(nn.Module):
         x = self.mlp(z).view(-1, *self.base_shape)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        x = F.relu(self.conv1(F.interpolate(x, scale_factor=2, mode="nearest")))
-        x = F.relu(self.conv2(F.interpolate(x, scale_factor=2, mode="nearest")))
+        x = F.relu(upsample_conv(x, self.conv1))
+        x = F.relu(upsample_conv(x, self.conv2))
         return upsample_conv(x, self.conv3)
 
 
@@ -298,7 +290,7 @@ class BroadcastDecoder(nn.Module):
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         x = F.relu(self.conv1(F.relu(self.conv0(x))))
-        x = F.relu(self.conv2(F.interpolate(x, scale_factor=2, mode="nearest")))
+        x = F.relu(upsample_conv(x, self.conv2))
         return upsample_conv(x, self.conv3)
 
 
@@ -450,15 +442,24 @@ class LatentModel(nn.Module):
         dev = (target - self.image_mean).abs().view(b, c // group, group, h, w).sum(2, True)
         return (1 + k * dev).expand(-1, -1, group, -1, -1).reshape(b, c, h, w)
 
+    def target_images(self, obs_u8: torch.Tensor) -> torch.Tensor:
+        """uint8 frames [B, C, H, W] -> float [0, 1], in the decoder output's memory format
+        (channels_last when the model is): the loss's elementwise passes then read both
+        operands in order (converted as uint8, a quarter of the bytes of a float copy)."""
+        if self.channels_last:
+            obs_u8 = obs_u8.contiguous(memory_format=torch.channels_last)
+        return obs_u8.float().div_(255.0)
+
     def _recon_nll(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, float]:
         """(Gaussian NLL (0.5 log 2 pi dropped) summed per image [B], mean squared error
         per pixel over the batch). With ``cfg.fg_weight`` the NLL's squared errors are
         weighted (``pixel_weights``); the MSE is not."""
         log_std = self.decoder_log_std
         err = (pred.float() - target).pow(2)
-        sq = err.flatten(1).sum(-1)
+        dims = tuple(range(1, err.dim()))  # not flatten(1): it would copy a channels_last err
+        sq = err.sum(dims)
         weights = self.pixel_weights(target)
-        weighted = sq if weights is None else (weights * err).flatten(1).sum(-1)
+        weighted = sq if weights is None else (weights * err).sum(dims)
         nll = 0.5 * torch.exp(-2 * log_std) * weighted
         if self.learn_std:
             nll = nll + target[0].numel() * log_std
@@ -493,8 +494,7 @@ class LatentModel(nn.Module):
         # noise before the encoder has learned to put information into it
         z = mu + kl_weight * torch.exp(log_std) * eps
 
-        target = obs_u8.float().div_(255.0)
-        recon, recon_mse = self._recon_nll(self.decode(z), target)
+        recon, recon_mse = self._recon_nll(self.decode(z), self.target_images(obs_u8))
         kl = kl_std_normal(mu, log_std)
         # free nats: a prior KL below cfg.kl_free_nats per image costs nothing, so the
         # encoder may spend that much information on small objects (the PointMaze ball)
@@ -512,7 +512,7 @@ class LatentModel(nn.Module):
             z_next = apply_transition(z, u, v, b, c, action)  # z'_hat = A z + B a + c
             mean_next = apply_transition(mu, u, v, b, c, action)  # A mu + B a + c
             next_recon, metrics["next_mse"] = self._recon_nll(
-                self.decode(z_next), next_obs_u8.float().div_(255.0)
+                self.decode(z_next), self.target_images(next_obs_u8)
             )
             if cfg.cov_noise > 0:
                 dyn_kl = kl_lowrank_noise_diag(
