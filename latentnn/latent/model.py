@@ -153,8 +153,9 @@ def upsample_conv(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
     The same function and gradients (to float rounding; ``conv`` keeps its parameters, so
     checkpoints are unchanged), without building the upsampled map: each output pixel
     reads 2 x 2 source pixels instead of 3 x 3 upsampled ones (4/9 of the multiply-adds).
-    A cpu-preset latent-model update 1.3x faster than with the upsampling and a sub-pixel
-    last layer (benchmarks/results/decoder_upsample_2026-12-22.md).
+    Per layer, fwd + bwd, 1.1-1.6x faster than the upsampling + conv at the cpu preset's
+    sizes and 2.1x at the paper's 128-channel ones; a whole cpu-preset latent-model update
+    1.19x (benchmarks/results/decoder_upsample_2026-12-22.md).
     """
     if conv.kernel_size != (3, 3) or conv.padding != (1, 1) or conv.stride != (1, 1):
         raise ValueError("upsample_conv needs a 3x3 conv with stride 1 and padding 1")
