@@ -24,6 +24,7 @@ from latentnn.latent.model import (
     kl_lowrank_diag,
     kl_std_normal,
     predicted_cov,
+    squared_error,
     transition_matrix,
     upsample_conv,
 )
@@ -154,6 +155,29 @@ def test_upsample_conv_equals_upsampling_then_the_conv(channels_last):
         assert torch.allclose(g, g_ref, atol=1e-4)
     with pytest.raises(ValueError, match="3x3 conv"):
         upsample_conv(x, nn.Conv2d(5, 3, 3, padding=0))
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_squared_error_matches_autograd_on_uint8_frames(channels_last):
+    torch.manual_seed(0)
+    pred = torch.rand(3, 6, 8, 10)
+    frames = torch.randint(0, 256, (3, 6, 8, 10), dtype=torch.uint8)
+    if channels_last:
+        pred = pred.contiguous(memory_format=torch.channels_last)
+        frames = frames.contiguous(memory_format=torch.channels_last)
+    pred.requires_grad_(True)
+    weights = torch.tensor([1.0, -2.0, 0.5])
+    ref = (pred - frames.float() / 255).pow(2).sum((1, 2, 3))
+    (g_ref,) = torch.autograd.grad((weights * ref).sum(), pred)
+    out = squared_error(pred, frames, 1 / 255)
+    (g,) = torch.autograd.grad((weights * out).sum(), pred)
+    assert out.shape == (3,)
+    assert torch.allclose(out, ref, rtol=1e-5)
+    assert torch.allclose(g, g_ref, atol=1e-6)
+    # a float target that needs a gradient gets minus the prediction's
+    target = torch.rand(3, 6, 8, 10, requires_grad=True)
+    g_pred, g_target = torch.autograd.grad(squared_error(pred, target).sum(), (pred, target))
+    assert torch.allclose(g_target, -g_pred)
 
 
 # ---- model -----------------------------------------------------------------------

@@ -111,6 +111,37 @@ def kl_lowrank_noise_diag(
     return kl_full_diag(mean1, cov, mu2, log_std2)
 
 
+class _SquaredError(torch.autograd.Function):
+    """sum((pred - scale * target)^2) per sample [B] with one saved difference: forward
+    is a subtraction and a dot product, backward one multiply (autograd's pow and sum
+    take two more passes over the image and two more image-sized allocations)."""
+
+    @staticmethod
+    def forward(ctx, pred: torch.Tensor, target: torch.Tensor, scale: float) -> torch.Tensor:
+        diff = torch.sub(pred, target, alpha=scale)
+        ctx.save_for_backward(diff)
+        ctx.scale = scale
+        b = diff.shape[0]
+        if diff.dim() == 4 and not diff.is_contiguous():  # channels_last: a view as NHWC
+            flat = diff.permute(0, 2, 3, 1).reshape(b, -1)
+        else:
+            flat = diff.reshape(b, -1)
+        return torch.linalg.vecdot(flat, flat)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        (diff,) = ctx.saved_tensors
+        g = diff * (2 * grad).view(-1, *[1] * (diff.dim() - 1))
+        g_target = -ctx.scale * g if ctx.needs_input_grad[1] else None
+        return g, g_target, None
+
+
+def squared_error(pred: torch.Tensor, target: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+    """Per-sample sum of squared errors of float ``pred`` [B, ...] against ``scale *
+    target`` (any dtype, e.g. uint8 frames with scale 1/255) -> [B]; see ``_SquaredError``."""
+    return _SquaredError.apply(pred, target, scale)
+
+
 def transition_matrix(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """A = I + u v^T: u, v [B, d] -> [B, d, d] (for tests and analysis; the loss never
     materialises A)."""
@@ -443,24 +474,30 @@ class LatentModel(nn.Module):
         dev = (target - self.image_mean).abs().view(b, c // group, group, h, w).sum(2, True)
         return (1 + k * dev).expand(-1, -1, group, -1, -1).reshape(b, c, h, w)
 
-    def target_images(self, obs_u8: torch.Tensor) -> torch.Tensor:
-        """uint8 frames [B, C, H, W] -> float [0, 1], in the decoder output's memory format
-        (channels_last when the model is): the loss's elementwise passes then read both
-        operands in order (converted as uint8, a quarter of the bytes of a float copy)."""
+    def target_frames(self, obs_u8: torch.Tensor) -> torch.Tensor:
+        """uint8 frames [B, C, H, W] in the decoder output's memory format (channels_last
+        when the model is), so the loss's elementwise passes read both operands in order."""
         if self.channels_last:
-            obs_u8 = obs_u8.contiguous(memory_format=torch.channels_last)
-        return obs_u8.float().div_(255.0)
+            return obs_u8.contiguous(memory_format=torch.channels_last)
+        return obs_u8
 
-    def _recon_nll(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, float]:
+    def _recon_nll(
+        self, pred: torch.Tensor, target: torch.Tensor, scale: float = 1.0
+    ) -> tuple[torch.Tensor, float]:
         """(Gaussian NLL (0.5 log 2 pi dropped) summed per image [B], mean squared error
-        per pixel over the batch). With ``cfg.fg_weight`` the NLL's squared errors are
-        weighted (``pixel_weights``); the MSE is not."""
+        per pixel over the batch) of ``pred`` against ``scale * target`` (e.g. uint8
+        frames with scale 1/255: never converted to a float image of their own). With
+        ``cfg.fg_weight`` the NLL's squared errors are weighted (``pixel_weights``); the
+        MSE is not."""
         log_std = self.decoder_log_std
-        err = (pred.float() - target).pow(2)
-        dims = tuple(range(1, err.dim()))  # not flatten(1): it would copy a channels_last err
-        sq = err.sum(dims)
-        weights = self.pixel_weights(target)
-        weighted = sq if weights is None else (weights * err).sum(dims)
+        pred = pred.float()
+        if self.cfg.fg_weight > 0:
+            err = torch.sub(pred, target, alpha=scale).pow(2)
+            dims = tuple(range(1, err.dim()))
+            sq = err.sum(dims)
+            weighted = (self.pixel_weights(target.float() * scale) * err).sum(dims)
+        else:
+            sq = weighted = squared_error(pred, target, scale)
         nll = 0.5 * torch.exp(-2 * log_std) * weighted
         if self.learn_std:
             nll = nll + target[0].numel() * log_std
@@ -495,7 +532,7 @@ class LatentModel(nn.Module):
         # noise before the encoder has learned to put information into it
         z = mu + kl_weight * torch.exp(log_std) * eps
 
-        recon, recon_mse = self._recon_nll(self.decode(z), self.target_images(obs_u8))
+        recon, recon_mse = self._recon_nll(self.decode(z), self.target_frames(obs_u8), 1 / 255)
         kl = kl_std_normal(mu, log_std)
         # free nats: a prior KL below cfg.kl_free_nats per image costs nothing, so the
         # encoder may spend that much information on small objects (the PointMaze ball)
@@ -513,7 +550,7 @@ class LatentModel(nn.Module):
             z_next = apply_transition(z, u, v, b, c, action)  # z'_hat = A z + B a + c
             mean_next = apply_transition(mu, u, v, b, c, action)  # A mu + B a + c
             next_recon, metrics["next_mse"] = self._recon_nll(
-                self.decode(z_next), self.target_images(next_obs_u8)
+                self.decode(z_next), self.target_frames(next_obs_u8), 1 / 255
             )
             if cfg.cov_noise > 0:
                 dyn_kl = kl_lowrank_noise_diag(
