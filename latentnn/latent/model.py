@@ -474,13 +474,6 @@ class LatentModel(nn.Module):
         dev = (target - self.image_mean).abs().view(b, c // group, group, h, w).sum(2, True)
         return (1 + k * dev).expand(-1, -1, group, -1, -1).reshape(b, c, h, w)
 
-    def target_frames(self, obs_u8: torch.Tensor) -> torch.Tensor:
-        """uint8 frames [B, C, H, W] in the decoder output's memory format (channels_last
-        when the model is), so the loss's elementwise passes read both operands in order."""
-        if self.channels_last:
-            return obs_u8.contiguous(memory_format=torch.channels_last)
-        return obs_u8
-
     def _recon_nll(
         self, pred: torch.Tensor, target: torch.Tensor, scale: float = 1.0
     ) -> tuple[torch.Tensor, float]:
@@ -488,9 +481,12 @@ class LatentModel(nn.Module):
         per pixel over the batch) of ``pred`` against ``scale * target`` (e.g. uint8
         frames with scale 1/255: never converted to a float image of their own). With
         ``cfg.fg_weight`` the NLL's squared errors are weighted (``pixel_weights``); the
-        MSE is not."""
+        MSE is not. ``target`` is put in the decoder output's memory format (channels_last
+        when the model is), so the elementwise passes read both operands in order."""
         log_std = self.decoder_log_std
         pred = pred.float()
+        if self.channels_last:
+            target = target.contiguous(memory_format=torch.channels_last)
         if self.cfg.fg_weight > 0:
             err = torch.sub(pred, target, alpha=scale).pow(2)
             dims = tuple(range(1, err.dim()))
@@ -532,7 +528,7 @@ class LatentModel(nn.Module):
         # noise before the encoder has learned to put information into it
         z = mu + kl_weight * torch.exp(log_std) * eps
 
-        recon, recon_mse = self._recon_nll(self.decode(z), self.target_frames(obs_u8), 1 / 255)
+        recon, recon_mse = self._recon_nll(self.decode(z), obs_u8, 1 / 255)
         kl = kl_std_normal(mu, log_std)
         # free nats: a prior KL below cfg.kl_free_nats per image costs nothing, so the
         # encoder may spend that much information on small objects (the PointMaze ball)
@@ -550,7 +546,7 @@ class LatentModel(nn.Module):
             z_next = apply_transition(z, u, v, b, c, action)  # z'_hat = A z + B a + c
             mean_next = apply_transition(mu, u, v, b, c, action)  # A mu + B a + c
             next_recon, metrics["next_mse"] = self._recon_nll(
-                self.decode(z_next), self.target_frames(next_obs_u8), 1 / 255
+                self.decode(z_next), next_obs_u8, 1 / 255
             )
             if cfg.cov_noise > 0:
                 dyn_kl = kl_lowrank_noise_diag(
