@@ -622,15 +622,18 @@ PRESETS: dict[str, dict[str, Any]] = {
         "latent.decoder_hidden": 64,
         "latent.dynamics_hidden": 128,
         "latent.batch_size": 64,
-        # a fresher model than the paper's 5000-step schedule for the same budget (250
-        # updates every 1000 env steps instead of 1000 every 5000): on pointmaze_medium (4
+        # a fresher model than the paper's 5000-step schedule for the same budget (measured
+        # with 250 updates every 1000 env steps instead of 1000 every 5000): on pointmaze_medium (4
         # seeds) the online bonus rate before the first success was 0.25 (0.49 for a
         # 5000-step variant with the mean image, 2 seeds) and every seed reached 80%
         # (4322 +/- 942 steps; rad 3 of 4 seeds, rad+is+vc 2 of 4);
         # benchmarks/results/maze_medium_bonus/. `--latent.model-every
         # 5000 --latent.max-updates 1000` is the paper's schedule.
         "latent.model_every": 1000,
-        "latent.max_updates": 250,
+        # 225, not 250: the model's share of a Lift `full` run's wall clock 0.217 against
+        # 0.246 for 250, the same seed side by side (benchmarks/results/
+        # lift_model_share_2026-12-22/); 200 reached 80% later on 4 of 6 seeds
+        "latent.max_updates": 225,
         "replay.capacity": 100_000,
         # modem: MoDem's schedules were set for 100k-step budgets; ours here are 10-20k,
         # so its seeding and decays are 5x shorter; planning at half width (~1/8 the cost)
