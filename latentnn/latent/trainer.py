@@ -12,7 +12,7 @@ Two stopping rules (tested), chosen by ``cfg.stop_mse``:
   (relative) is a miss; after ``min_updates`` updates, ``patience`` consecutive
   misses stop the phase ("plateau"). When the schedule leaves the rule no chance to
   fire (fewer than ``patience + 1`` evaluations in ``max_updates``, or ``max_updates <
-  min_updates``: the cpu preset's 250 updates with evaluations every 100), the held-out
+  min_updates``: the cpu preset's 225 updates with evaluations every 100), the held-out
   loss is measured once, at the end, for the log: the skipped evaluations cost ~5% of a
   Lift phase at 10k env steps (988 held-out transitions = 6 updates each).
 
