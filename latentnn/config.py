@@ -630,9 +630,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         # benchmarks/results/maze_medium_bonus/. `--latent.model-every
         # 5000 --latent.max-updates 1000` is the paper's schedule.
         "latent.model_every": 1000,
-        # 225, not 250: the model's share of a Lift `full` run's wall clock 0.217 against
-        # 0.246 for 250, the same seed side by side; 200 reached 80% later on 4 of 6 seeds
-        # (benchmarks/results/lift_model_share_2026-12-22/)
+        # 225, not 250: the model's share of a Lift `full` run's wall clock 0.217 / 0.195 /
+        # 0.206 on 3 seeds (250: 0.248 / 0.251 / 0.211); 200 reached 80% later on 4 of 6
+        # seeds (benchmarks/results/lift_model_share_2026-12-22/)
         "latent.max_updates": 225,
         "replay.capacity": 100_000,
         # modem: MoDem's schedules were set for 100k-step budgets; ours here are 10-20k,
