@@ -11,12 +11,15 @@
 #   n3      3-step TD targets (replay.n_step 3)
 #   online  a' from the online encoder's features (agent.target_encoder false)
 #   notanh  no tanh on the RL features (agent.feature_tanh false; the authors' encoder)
+#   n3avg   n3 and base's averaged evaluations together (eval.csv acts online,
+#           eval_average.csv with the averaged actor): the two levers that held best on
+#           seed 0, combined
 # Each variant is its own resumable sweep under $OUT/<variant>/ (run it again to continue);
 # two sweeps at a time share the cores (one torch thread each), variants in the order of
 # VARIANTS. Then:
-#   latentnn report --runs $OUT --target 'rad+is+vc [base]' --out benchmarks/results/lift_hold
-#   latentnn plot --runs $OUT --out benchmarks/results/lift_hold
-#   latentnn report --runs $OUT/base --eval average --out benchmarks/results/lift_hold/averaged
+#   latentnn report --runs $OUT --target 'rad+is+vc [base]' --out benchmarks/results/lift_hold_2026-12-25
+#   latentnn plot --runs $OUT --out benchmarks/results/lift_hold_2026-12-25
+#   latentnn report --runs $OUT/base --eval average --out benchmarks/results/lift_hold_2026-12-25/averaged
 # The target: every seed that reaches 0.8 stays >= 0.6 on every later eval, and the
 # median steps to 0.8 is no worse than the base runs' (the report's "Success that holds"
 # and "Sample efficiency" tables).
@@ -34,6 +37,7 @@ flags() {
     n3) echo "--replay.n-step 3" ;;
     online) echo "--agent.target-encoder false" ;;
     notanh) echo "--agent.feature-tanh false" ;;
+    n3avg) echo "--replay.n-step 3 --agent.eval-average-tau 0.01 --train.eval-average-beside true" ;;
     *) echo "unknown variant $1" >&2; exit 2 ;;
   esac
 }
