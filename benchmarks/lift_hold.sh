@@ -12,8 +12,9 @@
 #   online  a' from the online encoder's features (agent.target_encoder false)
 #   notanh  no tanh on the RL features (agent.feature_tanh false; the authors' encoder)
 #   n3avg   n3 and base's averaged evaluations together (eval.csv acts online,
-#           eval_average.csv with the averaged actor): the two levers that held best on
-#           seed 0, combined
+#           eval_average.csv with the averaged actor): on seed 0 the soonest to 80% (n3)
+#           and the fewest dips below 0.6 after it (the averaged actor), combined; not in
+#           the default VARIANTS (VARIANTS=n3avg)
 # Each variant is its own resumable sweep under $OUT/<variant>/ (run it again to continue);
 # two sweeps at a time share the cores (one torch thread each), variants in the order of
 # VARIANTS. Then:
