@@ -38,7 +38,7 @@ flags() {
     n3) echo "--replay.n-step 3" ;;
     online) echo "--agent.target-encoder false" ;;
     notanh) echo "--agent.feature-tanh false" ;;
-    n3avg) echo "--replay.n-step 3 --agent.eval-average-tau 0.01 --train.eval-average-beside true" ;;
+    n3avg) echo "$(flags n3) $(flags base)" ;;
     *) echo "unknown variant $1" >&2; exit 2 ;;
   esac
 }
